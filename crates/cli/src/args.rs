@@ -1,0 +1,284 @@
+//! The command-line contract of SPEC §8: every subcommand and flag, with its help text beside it.
+//! Only what the user typed is checked here; files, devices and sockets are opened by `commands`.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "bridgevla",
+    version,
+    about = "Train and serve bi-manual VLA policies that learn from human data through the bridging action",
+    long_about = "bridgevla trains a pi0-like vision-language-action policy on a Qwen2.5-VL backbone from \
+human recordings (EgoDex-style) and robot datasets (LeRobot), bridging the two through the relative wrist \
+translation seen from the initial head-camera frame, and serves it over openpi's websocket protocol."
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// The main job: simulated data → Stage I → II → III on `sim-s` → closed-loop evaluation → report.
+    Quickstart(QuickstartArgs),
+    /// The paper's comparisons (main results, Tables 3–6, alignment figure) on the simulation benchmark.
+    Study(StudyArgs),
+    /// Simulation: collect scripted demonstrations as LeRobot datasets.
+    #[command(subcommand)]
+    Sim(SimCommand),
+    /// Write a fresh policy checkpoint (random weights, or the VLM from a Hugging Face folder).
+    Init(InitArgs),
+    /// Train one stage from a TOML recipe.
+    Train(TrainArgs),
+    /// Pool normalization statistics over a recipe's stage chain and write `norm_stats.json`.
+    Stats(StatsArgs),
+    /// Convert EgoDex or LeRobot data into the project's LeRobot v3.0 episode schema.
+    #[command(subcommand)]
+    Convert(ConvertCommand),
+    /// Inspect datasets.
+    #[command(subcommand)]
+    Dataset(DatasetCommand),
+    /// Run the Qwen2.5-VL backbone on its own.
+    #[command(subcommand)]
+    Vlm(VlmCommand),
+    /// Serve a policy checkpoint over openpi's websocket protocol.
+    Serve(ServeArgs),
+    /// Replay a recorded episode against a policy server and report latency and action error.
+    Client(ClientArgs),
+    /// Closed-loop evaluation of a checkpoint in simulation.
+    Eval(EvalArgs),
+    /// Benchmarks with random weights on this machine; each prints one JSON object as its last line.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Debug, Args)]
+pub struct QuickstartArgs {
+    /// Output folder; a second run with the same folder resumes instead of starting over.
+    #[arg(long, default_value = "out/quickstart")]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum Scale {
+    /// Finishes within 3 hours on 2 CPU cores.
+    Small,
+    /// The full comparison, for a GPU machine.
+    Full,
+}
+
+#[derive(Debug, Args)]
+pub struct StudyArgs {
+    /// Output folder for `report.md` and `results.json`.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value = "small")]
+    pub scale: Scale,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum SimCommand {
+    /// Run scripted experts and write their episodes as a LeRobot v3.0 dataset.
+    Collect(CollectArgs),
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum Embodiment {
+    Robot,
+    HumanLab,
+    HumanWild,
+}
+
+#[derive(Debug, Args)]
+pub struct CollectArgs {
+    #[arg(long, value_enum)]
+    pub embodiment: Embodiment,
+    /// Task names (comma-separated), or `all`.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub tasks: Vec<String>,
+    /// Episodes per task.
+    #[arg(long)]
+    pub episodes: usize,
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+#[derive(Debug, Args)]
+pub struct InitArgs {
+    /// Model preset: `tiny`, `sim-s` or `bridge-4b`.
+    #[arg(long)]
+    pub preset: String,
+    /// A Hugging Face Qwen2.5-VL folder whose weights initialise the VLM.
+    #[arg(long)]
+    pub vlm: Option<PathBuf>,
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// TOML recipe (see `recipes/`).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Override any recipe field, e.g. `--set optim.lr=1e-4` (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Resume from the newest complete checkpoint in the run folder.
+    #[arg(long)]
+    pub resume: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct StatsArgs {
+    #[arg(long)]
+    pub config: PathBuf,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum ConvertCommand {
+    /// EgoDex `<task>/<i>.hdf5` + `<i>.mp4` → human-episode LeRobot v3.0 dataset.
+    Egodex(ConvertArgs),
+    /// A robot LeRobot v2.1/v3.0 dataset plus a mapping file → the project's schema.
+    Lerobot(ConvertArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ConvertArgs {
+    /// Source folder (or file).
+    pub input: PathBuf,
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Robot mapping file (TOML) naming the pose, gripper, camera and extrinsics columns.
+    #[arg(long)]
+    pub mapping: Option<PathBuf>,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum DatasetCommand {
+    /// Episodes, frames, fps, source kind, features.
+    Info { path: PathBuf },
+    /// The action chunk of one frame, unnormalized (SPEC §8).
+    Actions(DatasetActionsArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct DatasetActionsArgs {
+    /// A dataset folder or one EgoDex `.hdf5` file.
+    pub path: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    pub episode: usize,
+    #[arg(long)]
+    pub frame: usize,
+    #[arg(long)]
+    pub horizon: usize,
+    /// Resample to this rate first (default: the dataset's own frames).
+    #[arg(long)]
+    pub action_hz: Option<f64>,
+    /// Print one JSON object as the last line.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum VlmCommand {
+    /// Greedy generation with a Hugging Face Qwen2.5-VL folder.
+    Generate(VlmGenerateArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct VlmGenerateArgs {
+    #[arg(long)]
+    pub model: PathBuf,
+    #[arg(long)]
+    pub image: PathBuf,
+    #[arg(long)]
+    pub prompt: String,
+    #[arg(long, default_value_t = 32)]
+    pub max_new_tokens: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct ServeArgs {
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    #[arg(long, default_value = "0.0.0.0")]
+    pub host: String,
+    #[arg(long, default_value_t = 8000)]
+    pub port: u16,
+}
+
+#[derive(Debug, Args)]
+pub struct ClientArgs {
+    /// e.g. ws://127.0.0.1:8000
+    #[arg(long)]
+    pub server: String,
+    /// A dataset whose episode observations are replayed.
+    #[arg(long)]
+    pub replay: PathBuf,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Task names (comma-separated); default: all evaluation tasks.
+    #[arg(long, value_delimiter = ',')]
+    pub tasks: Vec<String>,
+    /// Trials per task (split over the two layouts).
+    #[arg(long, default_value_t = 8)]
+    pub trials: usize,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// The VLM forward that fills the prefix cache.
+    Prefix(BenchPrefixArgs),
+    /// One action chunk: prefix + 5 Euler steps.
+    Chunk(BenchChunkArgs),
+    /// One training step (forward + backward + optimizer).
+    TrainStep(BenchTrainStepArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchPrefixArgs {
+    #[arg(long)]
+    pub preset: String,
+    #[arg(long, default_value_t = 3)]
+    pub views: usize,
+    #[arg(long, default_value_t = 224)]
+    pub image_size: usize,
+    #[arg(long, default_value_t = 20)]
+    pub prompt_tokens: usize,
+    #[arg(long, default_value_t = 5)]
+    pub iters: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchChunkArgs {
+    #[arg(long)]
+    pub preset: String,
+    #[arg(long, default_value_t = 5)]
+    pub iters: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchTrainStepArgs {
+    #[arg(long)]
+    pub preset: String,
+    #[arg(long)]
+    pub batch: usize,
+    #[arg(long, default_value_t = 5)]
+    pub iters: usize,
+    #[arg(long)]
+    pub json: bool,
+}

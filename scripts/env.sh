@@ -1,0 +1,4 @@
+# Sourced by the scripts: one cargo target folder outside the clone, so that every clone on this machine
+# (CI's fresh clones included) reuses the same compiled dependencies.
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-${XDG_CACHE_HOME:-$HOME/.cache}/bridgevla/target}"
+export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"

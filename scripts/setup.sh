@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Installs what building and testing bridgevla needs on a fresh Debian machine. Idempotent: packages
+# already present are not touched, so a warm machine passes through in about a second.
+set -euo pipefail
+
+# System packages the build links against: HDF5 (EgoDex), FFmpeg (mp4 decode/encode), clang for bindgen.
+PACKAGES=(
+  build-essential pkg-config clang libclang-dev
+  libhdf5-dev
+  libavcodec-dev libavformat-dev libavutil-dev libswscale-dev libswresample-dev libavfilter-dev libavdevice-dev
+  libegl-dev libgl1-mesa-dri libegl-mesa0
+)
+
+missing=()
+for p in "${PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+
+if ((${#missing[@]})); then
+  echo "setup: installing ${missing[*]}"
+  SUDO=""
+  [ "$(id -u)" -eq 0 ] || SUDO="sudo"
+  $SUDO env DEBIAN_FRONTEND=noninteractive apt-get update -qq
+  $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}"
+fi
+
+if ! command -v cargo >/dev/null 2>&1; then
+  echo "setup: cargo not found; install Rust (https://rustup.rs) and re-run" >&2
+  exit 1
+fi
+echo "setup: ok"
