@@ -2,3 +2,5 @@
 # (CI's fresh clones included) reuses the same compiled dependencies.
 export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-${XDG_CACHE_HOME:-$HOME/.cache}/bridgevla/target}"
 export CARGO_TERM_COLOR="${CARGO_TERM_COLOR:-never}"
+# The interpreter with openpi-client that the serve tests use (made by setup.sh).
+export BRIDGEVLA_PYTHON="${BRIDGEVLA_PYTHON:-${XDG_CACHE_HOME:-$HOME/.cache}/bridgevla/venv/bin/python}"

@@ -28,4 +28,14 @@ if ! command -v cargo >/dev/null 2>&1; then
   echo "setup: cargo not found; install Rust (https://rustup.rs) and re-run" >&2
   exit 1
 fi
+# A virtual environment with openpi's Python client, so the tests can check wire compatibility with it.
+VENV="${XDG_CACHE_HOME:-$HOME/.cache}/bridgevla/venv"
+REQ="$(dirname "$0")/python-test-requirements.txt"
+if ! "$VENV/bin/python" -c "import openpi_client, typing_extensions" >/dev/null 2>&1; then
+  echo "setup: creating $VENV for the openpi-client tests"
+  if ! { python3 -m venv "$VENV" && "$VENV/bin/pip" install -q -r "$REQ"; }; then
+    echo "setup: warning: could not install openpi-client; its wire test will be skipped" >&2
+  fi
+fi
+
 echo "setup: ok"

@@ -1,4 +1,24 @@
-//! Serving: an openpi-compatible websocket policy server and client, and chunk execution helpers
-//! (temporal ensembling, real-time chunking) (SPEC §9).
+//! # bridgevla-serve
 //!
-//! Owned by the policy-server issue; this crate is a placeholder until it lands.
+//! Serving policies to robots over openpi's websocket protocol, so that robot stacks already written
+//! against `openpi-client` drive bridgevla unchanged (SPEC §9).
+//!
+//! Brief overview:
+//! - [`wire`] — msgpack frames with openpi's numpy-array encoding.
+//! - [`protocol`] — the request ([`Observation`]) and reply layouts, with validation that names the bad key.
+//! - [`server`] — the websocket server with `/healthz`, request batching across clients and error frames
+//!   (text + close 1011); any [`Policy`] plugs in.
+//! - [`client`] — a blocking client ([`PolicyClient`]).
+//! - [`execution`] — temporal ensembling of absolute poses and re-expression of a chunk's remainder for
+//!   real-time chunking.
+
+pub mod client;
+pub mod execution;
+pub mod protocol;
+pub mod server;
+pub mod wire;
+
+pub use client::{ClientError, PolicyClient, Reply};
+pub use execution::{TemporalEnsemble, reexpress_remainder};
+pub use protocol::{ACTION_COLUMNS, ImageU8, Observation, PolicyOutput, RequestError};
+pub use server::{Policy, ServerConfig, ServerHandle, spawn};

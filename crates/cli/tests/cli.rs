@@ -1,0 +1,115 @@
+//! The command-line tree of SPEC §8: every stable subcommand and flag is there and documented.
+
+use std::process::Command;
+
+fn bridgevla(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_bridgevla"))
+        .args(args)
+        .output()
+        .expect("run bridgevla")
+}
+
+fn help(args: &[&str]) -> String {
+    let out = bridgevla(args);
+    assert!(
+        out.status.success(),
+        "{args:?} --help failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn top_level_help_lists_every_subcommand() {
+    let text = help(&["--help"]);
+    for cmd in [
+        "quickstart",
+        "study",
+        "sim",
+        "init",
+        "train",
+        "stats",
+        "convert",
+        "dataset",
+        "vlm",
+        "serve",
+        "client",
+        "eval",
+        "bench",
+    ] {
+        assert!(
+            text.lines().any(|l| l.trim_start().starts_with(cmd)),
+            "`{cmd}` missing from --help:\n{text}"
+        );
+    }
+}
+
+#[test]
+fn stable_flags_are_documented() {
+    let cases: &[(&[&str], &[&str])] = &[
+        (&["quickstart", "--help"], &["--out"]),
+        (&["study", "--help"], &["--out", "--scale", "small", "full"]),
+        (
+            &["sim", "collect", "--help"],
+            &["--embodiment", "--tasks", "--episodes", "--out", "human-lab"],
+        ),
+        (&["init", "--help"], &["--preset", "--vlm", "--out"]),
+        (&["train", "--help"], &["--config", "--set", "--resume"]),
+        (&["stats", "--help"], &["--config"]),
+        (&["convert", "--help"], &["egodex", "lerobot"]),
+        (
+            &["dataset", "actions", "--help"],
+            &["--episode", "--frame", "--horizon", "--json", "--action-hz"],
+        ),
+        (
+            &["vlm", "generate", "--help"],
+            &["--model", "--image", "--prompt", "--max-new-tokens", "--json"],
+        ),
+        (&["serve", "--help"], &["--checkpoint", "--host", "--port"]),
+        (&["eval", "--help"], &["--checkpoint", "--tasks", "--trials"]),
+        (
+            &["bench", "prefix", "--help"],
+            &[
+                "--preset",
+                "--views",
+                "--image-size",
+                "--prompt-tokens",
+                "--iters",
+                "--json",
+            ],
+        ),
+        (&["bench", "chunk", "--help"], &["--preset", "--iters", "--json"]),
+        (
+            &["bench", "train-step", "--help"],
+            &["--preset", "--batch", "--iters", "--json"],
+        ),
+    ];
+    for (args, flags) in cases {
+        let text = help(args);
+        for flag in *flags {
+            assert!(
+                text.contains(flag),
+                "`bridgevla {}` does not document {flag}:\n{text}",
+                args.join(" ")
+            );
+        }
+    }
+}
+
+#[test]
+fn bad_arguments_fail_with_a_message() {
+    let out = bridgevla(&[
+        "sim",
+        "collect",
+        "--embodiment",
+        "octopus",
+        "--tasks",
+        "x",
+        "--episodes",
+        "1",
+        "--out",
+        "x",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("octopus"));
+}

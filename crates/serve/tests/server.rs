@@ -1,0 +1,266 @@
+//! The server end to end over loopback with the project's own client: the metadata frame, replies and
+//! their layout, `/healthz`, every kind of bad request (each answered by a text frame and close 1011 while
+//! the server keeps serving), a client leaving mid-request, and 8 concurrent clients with no lost or
+//! misrouted reply.
+
+mod common;
+
+use std::io::{Read, Write};
+use std::net::TcpStream;
+
+use bridgevla_actions::{Pose, execute_eef6d};
+use bridgevla_serve::wire::{self, NdArray};
+use bridgevla_serve::{ClientError, PolicyClient, ServerConfig, ServerHandle, spawn};
+use common::{EchoPolicy, K, expected_value, observation};
+use rmpv::Value;
+use tungstenite::Message;
+
+fn start(policy: EchoPolicy, config: ServerConfig) -> (ServerHandle, String) {
+    let server = spawn("127.0.0.1:0", policy, config).expect("bind");
+    let url = format!("ws://{}", server.local_addr);
+    (server, url)
+}
+
+#[test]
+fn replies_follow_the_layout() {
+    let (server, url) = start(EchoPolicy::default(), ServerConfig::default());
+    let mut client = PolicyClient::connect(&url).expect("connect");
+    assert_eq!(
+        wire::get(client.metadata(), "horizon").and_then(Value::as_u64),
+        Some(K as u64)
+    );
+
+    let mut obs = observation("put the cup into the bowl 7", 250);
+    let left = Pose::from_xyz_euler([0.3, 0.2, 0.9], [0.1, -0.2, 0.3]);
+    let right = Pose::from_xyz_euler([-0.3, 0.2, 0.9], [0.0, 0.4, -1.0]);
+    obs.eef_pose = Some([left, right]);
+    obs.return_wrist3d = true;
+    let reply = client.infer(&obs).expect("infer");
+    let v = expected_value(&obs) * 1e-3;
+    assert_eq!(reply.horizon, K);
+    assert_eq!(reply.actions.len(), K * 14);
+    for j in 0..K {
+        let row = &reply.actions[j * 14..j * 14 + 14];
+        assert!(row[..12].iter().all(|&x| x == v), "row {j}: {row:?}");
+        // Raw gripper values i / 8 are thresholded at 0.5 in `actions`, kept raw in `gripper`.
+        for side in 0..2 {
+            let raw = (j * 2 + side) as f32 / (K * 2) as f32;
+            assert_eq!(reply.gripper[j * 2 + side], raw);
+            assert_eq!(row[12 + side], if raw >= 0.5 { 1.0 } else { 0.0 });
+        }
+    }
+    assert_eq!(reply.wrist3d.as_ref().map(Vec::len), Some(K * 6));
+    assert!(reply.infer_ms >= 0.0);
+    // Absolute targets are W[t]·a_i of the relative chunk.
+    let chunk: Vec<f64> = reply.eef6d.iter().map(|&x| x as f64).collect();
+    let want = execute_eef6d([&left, &right], &chunk).expect("execute");
+    let [tl, tr] = reply.eef_target.expect("targets were asked for");
+    for j in 0..K {
+        for (side, got) in [&tl, &tr].into_iter().enumerate() {
+            let w = want[j][side].to_xyz_quat();
+            for c in 0..7 {
+                assert!(
+                    (got[j * 7 + c] as f64 - w[c]).abs() < 1e-5,
+                    "target {j} side {side} col {c}"
+                );
+            }
+        }
+    }
+    client.close();
+    server.shutdown();
+}
+
+#[test]
+fn healthz_answers_200() {
+    let (server, _url) = start(EchoPolicy::default(), ServerConfig::default());
+    let mut s = TcpStream::connect(server.local_addr).expect("connect");
+    s.write_all(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\n\r\n")
+        .expect("write");
+    let mut text = String::new();
+    s.read_to_string(&mut text).expect("read");
+    assert!(text.starts_with("HTTP/1.1 200"), "{text}");
+    server.shutdown();
+}
+
+/// Sends one raw frame and expects a text error containing `needle`, then close code 1011.
+fn expect_error(url: &str, frame: Message, needle: &str) {
+    let (mut ws, _) = tungstenite::connect(url).expect("connect");
+    let _metadata = ws.read().expect("metadata");
+    ws.send(frame)
+        .unwrap_or_else(|e| panic!("sending the request for {needle:?}: {e}"));
+    match ws.read().expect("error frame") {
+        Message::Text(t) => assert!(t.contains(needle), "error {t:?} does not mention {needle:?}"),
+        other => panic!("expected a text error frame, got {other:?}"),
+    }
+    match ws.read() {
+        Ok(Message::Close(Some(c))) => assert_eq!(u16::from(c.code), 1011),
+        other => panic!("expected close 1011, got {other:?}"),
+    }
+}
+
+/// An oversized frame is refused from its header, so the server may close while the client is still
+/// writing the payload: then the client sees a reset instead of the error frame. Either way the server must
+/// refuse it (never answer with a reply) and carry on.
+fn expect_oversize_rejected(url: &str, bytes: usize) {
+    let (mut ws, _) = tungstenite::connect(url).expect("connect");
+    let _metadata = ws.read().expect("metadata");
+    if ws.send(Message::Binary(vec![0u8; bytes].into())).is_err() {
+        return;
+    }
+    match ws.read() {
+        Ok(Message::Text(t)) => assert!(t.contains("bad websocket message"), "{t}"),
+        Ok(other) => panic!("an oversized frame was answered with {other:?}"),
+        Err(_) => {}
+    }
+}
+
+fn request_with(f: impl FnOnce(&mut Vec<(Value, Value)>)) -> Message {
+    let Value::Map(mut m) = observation("open the drawer 1", 0).to_request() else {
+        unreachable!()
+    };
+    f(&mut m);
+    Message::Binary(wire::encode(&Value::Map(m)).expect("encode").into())
+}
+
+fn set(m: &mut Vec<(Value, Value)>, key: &str, v: Value) {
+    m.retain(|(k, _)| wire::key_text(k).as_deref() != Some(key));
+    m.push((key.into(), v));
+}
+
+#[test]
+fn bad_requests_get_an_error_frame_and_the_server_keeps_serving() {
+    let config = ServerConfig {
+        max_message_bytes: 1 << 20,
+        ..ServerConfig::default()
+    };
+    let (server, url) = start(EchoPolicy::default(), config);
+    let head = "observation/images/head";
+    expect_error(
+        &url,
+        request_with(|m| m.retain(|(k, _)| wire::key_text(k).as_deref() != Some(head))),
+        head,
+    );
+    expect_error(
+        &url,
+        request_with(|m| set(m, head, NdArray::from_f32(vec![2, 2, 3], &[0.0; 12]).to_value())),
+        "uint8",
+    );
+    expect_error(
+        &url,
+        request_with(|m| set(m, head, NdArray::from_u8(vec![4, 4], vec![0; 16]).to_value())),
+        "[4, 4]",
+    );
+    expect_error(
+        &url,
+        request_with(|m| set(m, "prompt", Value::Binary(vec![0xff, 0xfe, 0x00]))),
+        "prompt: not valid UTF-8",
+    );
+    expect_error(
+        &url,
+        request_with(|m| set(m, "observation/images/left_wrist", "a string".into())),
+        "left_wrist",
+    );
+    expect_error(
+        &url,
+        request_with(|m| {
+            set(
+                m,
+                "observation/eef_pose/left",
+                NdArray::from_f32(vec![7], &[0.0; 7]).to_value(),
+            )
+        }),
+        "eef_pose/left",
+    );
+    // Data shorter than its declared shape.
+    let mut short = NdArray::from_u8(vec![8, 8, 3], vec![0; 8 * 8 * 3]);
+    short.data.truncate(10);
+    expect_error(&url, request_with(|m| set(m, head, short.to_value())), "bytes");
+    expect_error(&url, Message::Binary(vec![0xc1, 0x00, 0x17].into()), "msgpack");
+    expect_error(
+        &url,
+        Message::Binary(wire::encode(&Value::from(3)).unwrap().into()),
+        "expected a map",
+    );
+    expect_error(&url, Message::Text("hello".into()), "binary");
+    expect_error(
+        &url,
+        Message::Binary(vec![0u8; 2 << 20].into()),
+        "bad websocket message",
+    );
+    let fail = request_with(|m| set(m, "prompt", "fail".into()));
+    expect_error(&url, fail, "the policy refused");
+
+    // Everyone else is still served.
+    let mut client = PolicyClient::connect(&url).expect("connect");
+    assert_eq!(
+        client
+            .infer(&observation("close the drawer 3", 9))
+            .expect("infer")
+            .horizon,
+        K
+    );
+    server.shutdown();
+}
+
+#[test]
+fn a_client_leaving_mid_request_does_not_disturb_others() {
+    let policy = EchoPolicy {
+        delay_ms: 50,
+        ..EchoPolicy::default()
+    };
+    let (server, url) = start(policy.clone(), ServerConfig::default());
+    {
+        let (mut ws, _) = tungstenite::connect(&url).expect("connect");
+        let _ = ws.read().expect("metadata");
+        let req = wire::encode(&observation("leaving 1", 1).to_request()).unwrap();
+        ws.send(Message::Binary(req.into())).expect("send");
+        // Dropped here, before the reply.
+    }
+    let mut client = PolicyClient::connect(&url).expect("connect");
+    let obs = observation("staying 2", 2);
+    let reply = client.infer(&obs).expect("infer");
+    assert_eq!(reply.eef6d[0], expected_value(&obs) * 1e-3);
+    server.shutdown();
+}
+
+#[test]
+fn eight_concurrent_clients_lose_no_reply() {
+    let policy = EchoPolicy {
+        delay_ms: 3,
+        ..EchoPolicy::default()
+    };
+    let (server, url) = start(policy.clone(), ServerConfig::default());
+    const CLIENTS: usize = 8;
+    const REQUESTS: usize = 25;
+    let threads: Vec<_> = (0..CLIENTS)
+        .map(|c| {
+            let url = url.clone();
+            std::thread::spawn(move || -> Result<usize, ClientError> {
+                let mut client = PolicyClient::connect(&url)?;
+                for r in 0..REQUESTS {
+                    let obs = observation(&format!("client {c} request {}", c * 1000 + r), (r % 250) as u8);
+                    let reply = client.infer(&obs)?;
+                    assert_eq!(
+                        reply.eef6d[0],
+                        expected_value(&obs) * 1e-3,
+                        "client {c} got another's reply"
+                    );
+                }
+                Ok(REQUESTS)
+            })
+        })
+        .collect();
+    let served: usize = threads
+        .into_iter()
+        .map(|t| t.join().expect("thread").expect("no error"))
+        .sum();
+    assert_eq!(served, CLIENTS * REQUESTS);
+    let batches = policy.batches.lock().unwrap().clone();
+    assert_eq!(
+        batches.iter().sum::<usize>(),
+        CLIENTS * REQUESTS,
+        "every request reached the model once"
+    );
+    assert!(batches.iter().all(|&b| b <= ServerConfig::default().max_batch));
+    server.shutdown();
+}
