@@ -1,4 +1,20 @@
-//! Training: TOML recipes for the three stages, AdamW with checkpointable state, atomic
-//! checkpoints, metrics and plots, and data-parallel training (SPEC §5–§6).
+//! # bridgevla-train
 //!
-//! Owned by the training issue; this crate is a placeholder until it lands.
+//! Training infrastructure for the three-stage recipe (SPEC §5–§6).
+//!
+//! Brief overview:
+//! - [`rng`] — counter-based draws keyed by (seed, step, sample, repeat), so that batching, accumulation,
+//!   resuming and the number of ranks never change what is drawn.
+//! - [`optim`] — AdamW with f32 master weights and checkpointable moments, global-norm clipping, gradient
+//!   accumulation, EMA.
+//! - [`schedule`] — warm-up + cosine learning rate.
+//! - [`checkpoint`] — atomic, fsynced checkpoint folders with keep-last-N.
+//! - [`metrics`] — `metrics.jsonl`, safe across crashes and resumes.
+//!
+//! The recipes, the trainer loop and distributed training build on these (training issue).
+
+pub mod checkpoint;
+pub mod metrics;
+pub mod optim;
+pub mod rng;
+pub mod schedule;
