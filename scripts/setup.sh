@@ -3,12 +3,14 @@
 # already present are not touched, so a warm machine passes through in about a second.
 set -euo pipefail
 
-# System packages the build links against: HDF5 (EgoDex), FFmpeg (mp4 decode/encode), clang for bindgen.
+# System packages the build links against: HDF5 (EgoDex), FFmpeg (mp4 decode/encode), clang for bindgen,
+# Mesa EGL for offscreen rendering, and the font that plot labels are drawn with.
 PACKAGES=(
   build-essential pkg-config clang libclang-dev
   libhdf5-dev
   libavcodec-dev libavformat-dev libavutil-dev libswscale-dev libswresample-dev libavfilter-dev libavdevice-dev
   libegl-dev libgl1-mesa-dri libegl-mesa0
+  fonts-dejavu-core
 )
 
 missing=()

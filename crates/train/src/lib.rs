@@ -10,6 +10,7 @@
 //! - [`schedule`] — warm-up + cosine learning rate.
 //! - [`checkpoint`] — atomic, fsynced checkpoint folders with keep-last-N.
 //! - [`metrics`] — `metrics.jsonl`, safe across crashes and resumes.
+//! - [`plots`] — PNG loss curves per component.
 //! - [`distributed`] — the `RANK`/`WORLD_SIZE` rendezvous and a TCP all-reduce for data-parallel training.
 //!
 //! The recipes, the trainer loop and distributed training build on these (training issue).
@@ -18,5 +19,6 @@ pub mod checkpoint;
 pub mod distributed;
 pub mod metrics;
 pub mod optim;
+pub mod plots;
 pub mod rng;
 pub mod schedule;
