@@ -8,6 +8,8 @@
 //! - [`optim`] — AdamW with f32 master weights and checkpointable moments, global-norm clipping, gradient
 //!   accumulation, EMA.
 //! - [`schedule`] — warm-up + cosine learning rate.
+//! - [`overrides`] — `--set key=value` on a TOML recipe.
+//! - [`targets`] — the target set of each draw: supervision ∩ stage ∩ the binding draw for robot data.
 //! - [`checkpoint`] — atomic, fsynced checkpoint folders with keep-last-N.
 //! - [`metrics`] — `metrics.jsonl`, safe across crashes and resumes.
 //! - [`plots`] — PNG loss curves per component.
@@ -19,6 +21,8 @@ pub mod checkpoint;
 pub mod distributed;
 pub mod metrics;
 pub mod optim;
+pub mod overrides;
 pub mod plots;
 pub mod rng;
 pub mod schedule;
+pub mod targets;
