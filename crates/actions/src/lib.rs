@@ -12,6 +12,7 @@
 //!   with the 6-DoF human baseline switch [`HumanActions`].
 //! - [`execute_eef6d`] — the inverse for execution, `W[t]·a_i`.
 //! - [`resample`] — a track at the recipe's `action_hz`.
+//! - [`rng`] — counter-based randomness keyed by (seed, step, sample, repeat) for noise, τ and target draws.
 //! - [`StatsAccumulator`], [`NormStatsFile`], [`Normalizer`] — pooled, mergeable statistics and the quantile /
 //!   z-score transforms, stored as `norm_stats.json`.
 //!
@@ -34,6 +35,7 @@ mod execute;
 mod normalize;
 mod pose;
 mod resample;
+pub mod rng;
 mod sketch;
 mod stats;
 mod supervision;

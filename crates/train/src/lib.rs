@@ -3,7 +3,8 @@
 //! Training infrastructure for the three-stage recipe (SPEC §5–§6).
 //!
 //! Brief overview:
-//! - [`rng`] — counter-based draws keyed by (seed, step, sample, repeat), so that batching, accumulation,
+//! - [`rng`] (from `bridgevla-actions`) — counter-based draws keyed by (seed, step, sample, repeat), so that
+//!   batching, accumulation,
 //!   resuming and the number of ranks never change what is drawn.
 //! - [`optim`] — AdamW with f32 master weights and checkpointable moments, global-norm clipping, gradient
 //!   accumulation, EMA.
@@ -21,8 +22,10 @@ pub mod checkpoint;
 pub mod distributed;
 pub mod metrics;
 pub mod optim;
+/// Counter-based draws (they live with the actions so that data, model and training share them).
+pub use bridgevla_actions::rng;
 pub mod overrides;
 pub mod plots;
-pub mod rng;
+
 pub mod schedule;
 pub mod targets;

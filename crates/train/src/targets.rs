@@ -9,7 +9,7 @@
 //!
 //! ```
 //! use bridgevla_actions::{ComponentSet, SourceKind};
-//! use bridgevla_train::rng::CounterRng;
+//! use bridgevla_actions::rng::CounterRng;
 //! use bridgevla_train::targets::Binding;
 //! let b = Binding { predict: 0.0, include: 0.0, substitute: 1.0 };
 //! let set = b.draw(SourceKind::Robot, ComponentSet::ALL, ComponentSet::ALL, &mut CounterRng::from_seed(0));

@@ -1,7 +1,7 @@
 //! Binding draws follow their configured probabilities; human data and stages restrict the sets.
 
+use bridgevla_actions::rng::{DrawKey, Stream};
 use bridgevla_actions::{Component, ComponentSet, HumanActions, SourceKind};
-use bridgevla_train::rng::{DrawKey, Stream};
 use bridgevla_train::targets::{Binding, targets};
 
 #[test]

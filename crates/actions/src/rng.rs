@@ -5,7 +5,7 @@
 //! The generator is SplitMix64 over a key that mixes the counters; each key gives an independent stream.
 //!
 //! ```
-//! use bridgevla_train::rng::{DrawKey, Stream};
+//! use bridgevla_actions::rng::{DrawKey, Stream};
 //! let key = DrawKey { seed: 7, step: 3, sample: 12, repeat: 1 };
 //! let a: Vec<f32> = key.stream(Stream::Noise).normals(4);
 //! let b: Vec<f32> = key.stream(Stream::Noise).normals(4);

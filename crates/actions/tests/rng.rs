@@ -1,6 +1,6 @@
 //! The counter-based draws have the distributions SPEC §5 asks for, and depend only on their counters.
 
-use bridgevla_train::rng::{CounterRng, DrawKey, Stream};
+use bridgevla_actions::rng::{CounterRng, DrawKey, Stream};
 
 #[test]
 fn flow_time_is_the_shifted_beta() {
