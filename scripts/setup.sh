@@ -30,6 +30,9 @@ if ! command -v cargo >/dev/null 2>&1; then
   echo "setup: cargo not found; install Rust (https://rustup.rs) and re-run" >&2
   exit 1
 fi
+# MuJoCo's shared library from PyPI's `mujoco` wheel, at the version mujoco-rs binds.
+bash "$(dirname "$0")/setup_mujoco.sh"
+
 # A virtual environment with openpi's Python client, so the tests can check wire compatibility with it.
 VENV="${XDG_CACHE_HOME:-$HOME/.cache}/bridgevla/venv"
 REQ="$(dirname "$0")/python-test-requirements.txt"

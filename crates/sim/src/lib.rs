@@ -1,4 +1,42 @@
 //! Simulation: procedural MuJoCo scenes, the paper's bi-manual tasks with scripted experts, robot and
 //! human embodiments, data collection and closed-loop evaluation against a policy.
 //!
-//! Owned by the simulation issue; this crate is a placeholder until it lands.
+//! Brief overview:
+//! - [`scene`] — a [`scene::Layout`] (table, fixtures, objects, head camera, two effectors) and its MJCF.
+//! - [`physics::Sim`] — the compiled scene, stepped one 15 Hz control frame at a time from end-effector
+//!   targets and gripper commands (mocap-coupled effectors, kinematic grasps).
+//! - [`render::Renderer`] — offscreen EGL rendering of the head and wrist cameras.
+//! - [`tasks`] — the paper's 15 tasks and "put {object} into {container}": layouts, scripted experts,
+//!   progress scores and success tests.
+//! - [`embodiment`] — the human embodiment: hand rotations, estimator noise, a moving head.
+//! - [`collect`] — expert episodes into the data layer's episodes / LeRobot datasets.
+//! - [`policy`] and [`eval`] — the closed-loop `Policy` trait, chunked execution with replanning, results
+//!   per task and group as JSON and Markdown.
+//! - [`vl`] — vision-language question–answer pairs from scene state.
+//! - [`bench`] — the expert success sweep and collection throughput (examples `sweep`, `bench`).
+//!
+//! Building needs MuJoCo 3.17.0's `libmujoco.so` (the release `mujoco-rs` 7.0.0 binds), which
+//! `scripts/setup_mujoco.sh` unpacks from PyPI's `mujoco` wheel; export
+//! `MUJOCO_DYNAMIC_LINK_DIR=$HOME/.cache/bridgevla/mujoco-3.17.0/lib` (and put it on `LD_LIBRARY_PATH`
+//! for binaries outside this crate). Rendering is offscreen EGL (Mesa's software rasterizer on CPU).
+//!
+//! Simplifications, on purpose: the effectors are mocap bodies (no arm kinematics; the two "7-DoF arms"
+//! are visual stubs), grasps are kinematic (see [`physics`]), and effector geometry does not collide, so
+//! "close" tasks push through a grasped handle.
+
+pub mod bench;
+pub mod collect;
+pub mod embodiment;
+pub mod error;
+pub mod eval;
+pub mod geom;
+pub mod media;
+pub mod physics;
+pub mod policy;
+pub mod render;
+pub mod rng;
+pub mod scene;
+pub mod tasks;
+pub mod vl;
+
+pub use error::{Result, SimError};

@@ -1,0 +1,287 @@
+//! Collection: scripted-expert episodes recorded as the data layer's [`Episode`] and written as LeRobot
+//! v3.0 datasets (`bridgevla sim collect`).
+//!
+//! Per frame t (15 Hz; frame 0 is the initial state, frame j+1 the state after the expert's j-th command):
+//! - `head_camera`: `T_wc` in OpenCV axes (`T_mujoco · diag(1, −1, −1, 1)`, SPEC §1), world = robot base;
+//! - `left_wrist` / `right_wrist`: robot end-effector poses (exact), or human wrist poses as an estimator
+//!   would report them (noisy, see `embodiment.rs`);
+//! - `gripper` [left, right] ∈ {0, 1} (robot gripper, or hand closure for `human_lab`; absent for
+//!   `human_wild`);
+//! - images `H × W × 3` u8: head, and for the robot the two wrist cameras (humans have none);
+//! - head intrinsics `fx fy cx cy` in OpenCV pixel coordinates.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use bridgevla_data::episode::{Episode, FrameSource, Intrinsics};
+use bridgevla_data::image::RgbImage;
+use bridgevla_data::lerobot::writer::{DatasetMeta, LeRobotWriter};
+use nalgebra::Isometry3;
+
+use crate::embodiment::{HumanStyle, WristEstimator};
+use crate::error::{Result, SimError};
+use crate::geom::mujoco_to_opencv;
+use crate::physics::{FRAME_HZ, Sim};
+use crate::render::{Renderer, Rgb, intrinsics};
+use crate::rng::SimRng;
+use crate::scene::{Embodiment, HEAD_FOVY_DEG};
+use crate::tasks::{LayoutMode, Setup, TaskKind};
+
+/// `sim-s` view size (SPEC §4).
+pub const SIM_S_SIZE: u32 = 112;
+
+/// An `xyz + quaternion (x, y, z, w)` row as the data layer stores poses.
+pub fn pose_row(p: &Isometry3<f64>) -> [f32; 7] {
+    let t = p.translation.vector;
+    let q = p.rotation.coords; // nalgebra stores (i, j, k, w)
+    [
+        t.x as f32,
+        t.y as f32,
+        t.z as f32,
+        q[0] as f32,
+        q[1] as f32,
+        q[2] as f32,
+        q[3] as f32,
+    ]
+}
+
+pub fn source_kind(e: Embodiment) -> bridgevla_actions::SourceKind {
+    match e {
+        Embodiment::Robot => bridgevla_actions::SourceKind::Robot,
+        Embodiment::HumanLab => bridgevla_actions::SourceKind::HumanLab,
+        Embodiment::HumanWild => bridgevla_actions::SourceKind::HumanWild,
+    }
+}
+
+fn to_image(r: Rgb) -> RgbImage {
+    RgbImage {
+        width: r.width as usize,
+        height: r.height as usize,
+        data: r.pixels,
+    }
+}
+
+/// One recorded expert episode and how it went.
+#[derive(Debug, Clone)]
+pub struct Recorded {
+    pub task: TaskKind,
+    pub seed: u64,
+    pub episode: Episode,
+    pub success: bool,
+    /// Largest progress score reached.
+    pub progress: f64,
+    /// Progress score after each frame (frame 0 first).
+    pub scores: Vec<f64>,
+    /// True (noise-free) effector poses per frame [left, right]: the hand for humans.
+    pub true_eef: Vec<[Isometry3<f64>; 2]>,
+}
+
+/// Runs the expert of `task` on the training layout of `seed` and records it; renders when `renderer` is
+/// given (its size is the image size).
+pub fn record_episode(
+    task: TaskKind,
+    embodiment: Embodiment,
+    seed: u64,
+    renderer: Option<&mut Renderer>,
+) -> Result<Recorded> {
+    record_episode_with(task, embodiment, seed, renderer, RecordOptions::default())
+}
+
+/// Recording switches that tests use.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RecordOptions {
+    /// Render every view with the effectors (gripper or hand, with its arm) moved out of the scene: the
+    /// same episode rendered with and without them shows which pixels they cover.
+    pub hide_effectors: bool,
+}
+
+pub fn record_episode_with(
+    task: TaskKind,
+    embodiment: Embodiment,
+    seed: u64,
+    mut renderer: Option<&mut Renderer>,
+    opts: RecordOptions,
+) -> Result<Recorded> {
+    let setup = Setup::new(task, embodiment, LayoutMode::Train { seed });
+    let (w, h) = renderer.as_ref().map_or((1, 1), |r| r.size());
+    let mut sim = Sim::with_offscreen(&setup.layout, w, h)?;
+    let plan = setup.plan(&sim);
+    let rng = SimRng::new(seed).fork(0xE4B0 + task as u64);
+    let style = HumanStyle::sample(&mut rng.fork(1));
+    let mut estimator = WristEstimator::new(rng.fork(2));
+    let human = embodiment.is_human();
+    let base_head = setup.layout.head;
+
+    let mut ep = Episode::new(source_kind(embodiment), FRAME_HZ, setup.instruction.clone());
+    let k = intrinsics(HEAD_FOVY_DEG, w, h);
+    // Intrinsics describe images; a pose-only episode has none.
+    if renderer.is_some() {
+        ep.head_intrinsics = Some(Intrinsics {
+            fx: k[0],
+            fy: k[1],
+            cx: k[2],
+            cy: k[3],
+            width: w,
+            height: h,
+        });
+    }
+    let mut gripper = Vec::with_capacity(plan.len() + 1);
+    let mut views: [Vec<RgbImage>; 3] = Default::default();
+    let mut scores = Vec::with_capacity(plan.len() + 1);
+    let mut true_eef = Vec::with_capacity(plan.len() + 1);
+    if human {
+        // The hands start where a human would hold them for the gripper's rest pose.
+        let p = sim.eef_poses();
+        sim.frame(
+            [style.hand_pose(0, &p[0], 0), style.hand_pose(1, &p[1], 0)],
+            [false, false],
+        );
+    }
+    for t in 0..=plan.len() {
+        if t > 0 {
+            let f = &plan.frames[t - 1];
+            let targets = if human {
+                [
+                    style.hand_pose(0, &f.pose[0], t),
+                    style.hand_pose(1, &f.pose[1], t),
+                ]
+            } else {
+                f.pose
+            };
+            sim.frame(targets, f.grip);
+        }
+        if human {
+            sim.set_head(style.head_pose(&base_head, t));
+        }
+        let eef = sim.eef_poses();
+        let observed = if human {
+            [estimator.observe(0, &eef[0]), estimator.observe(1, &eef[1])]
+        } else {
+            eef
+        };
+        ep.push_frame(
+            pose_row(&mujoco_to_opencv(&sim.head())),
+            pose_row(&observed[0]),
+            pose_row(&observed[1]),
+        );
+        let g = sim.grip();
+        gripper.push([g[0] as u8 as f32, g[1] as u8 as f32]);
+        scores.push(setup.score(&sim));
+        true_eef.push(eef);
+        if let Some(r) = renderer.as_deref_mut() {
+            sim.set_effectors_hidden(opts.hide_effectors);
+            if human {
+                sim.forward();
+                views[0].push(to_image(r.render(&mut sim, crate::render::View::Head)?));
+            } else {
+                let [a, b, c] = r.render_all(&mut sim)?;
+                views[0].push(to_image(a));
+                views[1].push(to_image(b));
+                views[2].push(to_image(c));
+            }
+            sim.set_effectors_hidden(false);
+        }
+    }
+    if embodiment != Embodiment::HumanWild {
+        ep.gripper = Some(gripper);
+    }
+    for (view, frames) in bridgevla_data::episode::View::ALL.into_iter().zip(views) {
+        if !frames.is_empty() {
+            ep.cameras
+                .set(view, Some(FrameSource::Decoded(Arc::from(frames))));
+        }
+    }
+    let success = setup.success(&sim);
+    let progress = scores.iter().cloned().fold(0.0, f64::max);
+    Ok(Recorded {
+        task,
+        seed,
+        episode: ep,
+        success,
+        progress,
+        scores,
+        true_eef,
+    })
+}
+
+/// Settings of `bridgevla sim collect`.
+#[derive(Debug, Clone)]
+pub struct CollectConfig {
+    pub embodiment: Embodiment,
+    pub tasks: Vec<TaskKind>,
+    /// Episodes per task.
+    pub episodes: usize,
+    /// First seed; episode i of a task uses seed `seed + i` (failed expert runs are skipped and replaced
+    /// by the next seed).
+    pub seed: u64,
+    pub out: PathBuf,
+    /// Image size (square); 0 disables rendering (poses only).
+    pub image_size: u32,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct CollectSummary {
+    pub episodes: usize,
+    pub frames: usize,
+    /// Expert runs that failed and were skipped.
+    pub skipped: usize,
+    pub seconds: f64,
+    pub episodes_per_s: f64,
+    pub out: PathBuf,
+}
+
+/// Collects `episodes` successful expert episodes per task into one LeRobot dataset at `out`.
+pub fn collect(cfg: &CollectConfig) -> Result<CollectSummary> {
+    let start = std::time::Instant::now();
+    let meta = DatasetMeta::new(source_kind(cfg.embodiment), FRAME_HZ);
+    let mut writer = LeRobotWriter::create(&cfg.out, &meta).map_err(write_err(&cfg.out))?;
+    let mut renderer = None;
+    let (mut episodes, mut frames, mut skipped) = (0, 0, 0);
+    for &task in &cfg.tasks {
+        let mut seed = cfg.seed;
+        let mut done = 0;
+        while done < cfg.episodes {
+            if skipped > 10 * cfg.episodes.max(1) * cfg.tasks.len() {
+                return Err(SimError::Invalid {
+                    op: "collect",
+                    message: format!("the {task} expert keeps failing"),
+                });
+            }
+            if renderer.is_none() && cfg.image_size > 0 {
+                let probe = Sim::with_offscreen(
+                    &Setup::new(task, cfg.embodiment, LayoutMode::Train { seed }).layout,
+                    cfg.image_size,
+                    cfg.image_size,
+                )?;
+                renderer = Some(Renderer::new(&probe, cfg.image_size, cfg.image_size)?);
+            }
+            let rec = record_episode(task, cfg.embodiment, seed, renderer.as_mut())?;
+            seed += 1;
+            if !rec.success {
+                skipped += 1;
+                continue;
+            }
+            writer.write_episode(&rec.episode).map_err(write_err(&cfg.out))?;
+            frames += rec.episode.len();
+            episodes += 1;
+            done += 1;
+        }
+    }
+    writer.finish().map_err(write_err(&cfg.out))?;
+    let seconds = start.elapsed().as_secs_f64();
+    Ok(CollectSummary {
+        episodes,
+        frames,
+        skipped,
+        seconds,
+        episodes_per_s: episodes as f64 / seconds.max(1e-9),
+        out: cfg.out.clone(),
+    })
+}
+
+fn write_err(path: &Path) -> impl Fn(bridgevla_data::DataError) -> SimError + '_ {
+    move |e| SimError::Write {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    }
+}

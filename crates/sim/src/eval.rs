@@ -1,0 +1,314 @@
+//! Closed-loop evaluation (`bridgevla eval`): per task, two fixed scenes with distractors (head static),
+//! trials split evenly over them (the paper: 2 scenes × 4 = 8 trials); the policy is queried for a chunk,
+//! the first `execute_steps` of it run (`W[t]·a_i`, grippers thresholded at 0.5), then it replans, until
+//! success or the task's frame limit. A trial's progress is the highest score reached, its success a
+//! score of 1.
+//!
+//! Results per task and per group (microwave, drawer, mug/cup, other; pick-and-place apart) as
+//! [`EvalReport`]: JSON (`results.json` rows of SPEC §8 via [`EvalReport::evaluations`]) and a Markdown
+//! table in the paper's layout.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use bridgevla_actions::{Pose, execute_eef6d};
+use serde::Serialize;
+
+use crate::error::{Result, SimError};
+use crate::geom::mujoco_to_opencv;
+use crate::media::{montage, write_png};
+use crate::physics::Sim;
+use crate::policy::{EpisodeContext, Observation, Policy};
+use crate::render::{Renderer, Rgb};
+use crate::scene::Embodiment;
+use crate::tasks::{Group, LayoutMode, Setup, TaskKind};
+
+#[derive(Debug, Clone)]
+pub struct EvalConfig {
+    pub tasks: Vec<TaskKind>,
+    /// Trials per task, alternating between the two scenes.
+    pub trials: usize,
+    /// Steps of each chunk executed before replanning (clamped to the chunk's k).
+    pub execute_steps: usize,
+    /// View size for policies that need images.
+    pub image_size: u32,
+    /// Where to write one PNG strip of head views per trial (every 10th frame), if anywhere.
+    pub strips: Option<PathBuf>,
+    /// Where to write one MP4 of the head view per trial (every frame, 15 fps), if anywhere.
+    pub videos: Option<PathBuf>,
+    pub seed: u64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            tasks: TaskKind::PAPER.to_vec(),
+            trials: 8,
+            execute_steps: 8,
+            image_size: crate::collect::SIM_S_SIZE,
+            strips: None,
+            videos: None,
+            seed: 0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TrialResult {
+    pub task: String,
+    pub scene: u8,
+    pub trial: usize,
+    pub success: bool,
+    pub progress: f64,
+    pub frames: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub name: String,
+    pub group: String,
+    pub success: f64,
+    pub progress: f64,
+    pub trials: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    pub policy: String,
+    pub tasks: Vec<Summary>,
+    pub groups: Vec<Summary>,
+    pub overall: Summary,
+    pub trials: Vec<TrialResult>,
+}
+
+fn summarize(name: &str, group: &str, rows: &[&TrialResult]) -> Summary {
+    let n = rows.len().max(1) as f64;
+    Summary {
+        name: name.to_string(),
+        group: group.to_string(),
+        success: rows.iter().filter(|r| r.success).count() as f64 / n,
+        progress: rows.iter().map(|r| r.progress).sum::<f64>() / n,
+        trials: rows.len(),
+    }
+}
+
+/// Runs one trial; returns its result and, when `strip` is set, head frames for a strip.
+fn trial(
+    task: TaskKind,
+    scene: u8,
+    index: usize,
+    cfg: &EvalConfig,
+    policy: &mut dyn Policy,
+    renderer: &mut Option<Renderer>,
+) -> Result<(TrialResult, Vec<Rgb>)> {
+    let setup = Setup::new(task, Embodiment::Robot, LayoutMode::Eval { scene });
+    let want_images = policy.needs_images() || cfg.strips.is_some() || cfg.videos.is_some();
+    let size = if want_images { cfg.image_size } else { 1 };
+    let mut sim = Sim::with_offscreen(&setup.layout, size, size)?;
+    if want_images && renderer.is_none() {
+        *renderer = Some(Renderer::new(&sim, size, size)?);
+    }
+    let seed = cfg
+        .seed
+        .wrapping_mul(1_000_003)
+        .wrapping_add((task as u64) << 20 | index as u64);
+    policy.reset(&EpisodeContext {
+        instruction: &setup.instruction,
+        seed,
+        setup: &setup,
+        sim: &sim,
+    })?;
+    let mut progress = setup.score(&sim);
+    let mut strip = Vec::new();
+    let mut video = Vec::new();
+    let blank = [Rgb::black(0, 0), Rgb::black(0, 0), Rgb::black(0, 0)];
+    let max = task.max_frames();
+    while sim.frame_index() < max && !setup.success(&sim) {
+        let images = match renderer.as_mut() {
+            Some(r) if policy.needs_images() => r.render_all(&mut sim)?,
+            _ => blank.clone(),
+        };
+        let eef = sim.eef_poses().map(Pose::from_isometry);
+        let g = sim.grip();
+        let obs = Observation {
+            images: &images,
+            instruction: &setup.instruction,
+            eef,
+            gripper: [g[0] as u8 as f64, g[1] as u8 as f64],
+            head: Pose::from_isometry(mujoco_to_opencv(&sim.head())),
+            frame: sim.frame_index(),
+        };
+        let chunk = policy.act(&obs)?;
+        let k = chunk.horizon()?;
+        let targets = execute_eef6d([&eef[0], &eef[1]], &chunk.eef6d).map_err(|e| SimError::Policy {
+            message: e.to_string(),
+        })?;
+        for (i, t) in targets.iter().enumerate().take(cfg.execute_steps.clamp(1, k)) {
+            let grip = [chunk.gripper[2 * i] > 0.5, chunk.gripper[2 * i + 1] > 0.5];
+            sim.frame([*t[0].isometry(), *t[1].isometry()], grip);
+            progress = progress.max(setup.score(&sim));
+            let keep_strip = cfg.strips.is_some() && sim.frame_index() % 10 == 0;
+            if (keep_strip || cfg.videos.is_some())
+                && let Some(r) = renderer.as_mut()
+            {
+                sim.forward();
+                let img = r.render(&mut sim, crate::render::View::Head)?;
+                if cfg.videos.is_some() {
+                    video.push(img.clone());
+                }
+                if keep_strip {
+                    strip.push(img);
+                }
+            }
+            if sim.frame_index() >= max || setup.success(&sim) {
+                break;
+            }
+        }
+    }
+    let success = setup.success(&sim);
+    let result = TrialResult {
+        task: task.name().to_string(),
+        scene,
+        trial: index,
+        success,
+        progress: if success { 1.0 } else { progress },
+        frames: sim.frame_index(),
+    };
+    if let Some(dir) = &cfg.videos
+        && !video.is_empty()
+    {
+        let path = dir.join(format!("{}_trial{index}.mp4", task.name()));
+        let frames = video.into_iter().map(|r| {
+            Ok(bridgevla_data::image::RgbImage {
+                width: r.width as usize,
+                height: r.height as usize,
+                data: r.pixels,
+            })
+        });
+        bridgevla_data::video::encode_frames(&path, frames, crate::physics::FRAME_HZ).map_err(|e| {
+            SimError::Write {
+                path: path.clone(),
+                message: e.to_string(),
+            }
+        })?;
+    }
+    Ok((result, strip))
+}
+
+/// Evaluates `policy` on every task of `cfg`.
+pub fn evaluate(cfg: &EvalConfig, policy: &mut dyn Policy) -> Result<EvalReport> {
+    let mut renderer = None;
+    let mut trials = Vec::new();
+    for dir in [&cfg.strips, &cfg.videos].into_iter().flatten() {
+        std::fs::create_dir_all(dir).map_err(SimError::io(dir))?;
+    }
+    for &task in &cfg.tasks {
+        for i in 0..cfg.trials {
+            let scene = (i % 2) as u8;
+            let (r, strip) = trial(task, scene, i, cfg, policy, &mut renderer)?;
+            if let Some(dir) = &cfg.strips
+                && !strip.is_empty()
+            {
+                write_png(
+                    &dir.join(format!("{}_trial{i}.png", task.name())),
+                    &montage(&strip, 8),
+                )?;
+            }
+            trials.push(r);
+        }
+    }
+    Ok(report(policy.name(), &cfg.tasks, trials))
+}
+
+fn report(policy: String, tasks: &[TaskKind], trials: Vec<TrialResult>) -> EvalReport {
+    let mut task_rows = Vec::new();
+    let mut by_group: BTreeMap<Group, Vec<&TrialResult>> = BTreeMap::new();
+    for &t in tasks {
+        let rows: Vec<&TrialResult> = trials.iter().filter(|r| r.task == t.name()).collect();
+        task_rows.push(summarize(t.name(), t.group().as_str(), &rows));
+        by_group.entry(t.group()).or_default().extend(rows);
+    }
+    let groups = by_group
+        .iter()
+        .map(|(g, rows)| summarize(g.as_str(), g.as_str(), rows))
+        .collect();
+    let all: Vec<&TrialResult> = trials.iter().collect();
+    EvalReport {
+        policy,
+        tasks: task_rows,
+        groups,
+        overall: summarize("overall", "all", &all),
+        trials,
+    }
+}
+
+impl EvalReport {
+    /// Rows of `results.json` (SPEC §8): one per task, then one per group (task = group name).
+    pub fn evaluations(&self, name: &str, stage: &str) -> Vec<serde_json::Value> {
+        self.tasks
+            .iter()
+            .chain(&self.groups)
+            .map(|s| {
+                serde_json::json!({
+                    "name": name, "stage": stage, "task": s.name, "group": s.group,
+                    "success": s.success, "progress": s.progress, "trials": s.trials,
+                })
+            })
+            .collect()
+    }
+
+    /// Writes `results.json` (`{"evaluations": [...]}` as SPEC §8, plus this report under `"report"`) and
+    /// `results.md` into `dir`.
+    pub fn write(&self, dir: &std::path::Path, name: &str, stage: &str) -> Result<()> {
+        std::fs::create_dir_all(dir).map_err(SimError::io(dir))?;
+        let json =
+            serde_json::json!({ "evaluations": self.evaluations(name, stage), "report": self.to_json() });
+        let path = dir.join("results.json");
+        let text = serde_json::to_string_pretty(&json).map_err(|e| SimError::Write {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+        std::fs::write(&path, text).map_err(SimError::io(&path))?;
+        let md = dir.join("results.md");
+        std::fs::write(&md, self.to_markdown()).map_err(SimError::io(&md))
+    }
+
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::to_value(self).unwrap_or(serde_json::Value::Null)
+    }
+
+    /// The paper's per-task table: tasks grouped, success rate and average progress in percent, group
+    /// averages below each group, the overall average last.
+    pub fn to_markdown(&self) -> String {
+        let mut s = format!(
+            "### {}\n\n| group | task | success | progress | trials |\n|---|---|---:|---:|---:|\n",
+            self.policy
+        );
+        for g in &self.groups {
+            for t in self.tasks.iter().filter(|t| t.group == g.group) {
+                s += &format!(
+                    "| {} | {} | {:.1}% | {:.1}% | {} |\n",
+                    t.group,
+                    t.name,
+                    100.0 * t.success,
+                    100.0 * t.progress,
+                    t.trials
+                );
+            }
+            s += &format!(
+                "| **{}** | *average* | **{:.1}%** | **{:.1}%** | {} |\n",
+                g.name,
+                100.0 * g.success,
+                100.0 * g.progress,
+                g.trials
+            );
+        }
+        s += &format!(
+            "| **all** | *average* | **{:.1}%** | **{:.1}%** | {} |\n",
+            100.0 * self.overall.success,
+            100.0 * self.overall.progress,
+            self.overall.trials
+        );
+        s
+    }
+}
