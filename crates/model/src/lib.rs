@@ -2,4 +2,25 @@
 //! attention (Mixture-of-Transformers), the interleaved `wrist3d → eef6d → gripper` suffix, flow
 //! matching and cached sampling (SPEC §4–§5).
 //!
-//! Owned by the Qwen2.5-VL and policy issues; this crate is a placeholder until they land.
+//! Brief overview:
+//! - [`layers`]: the differentiable building blocks (linear, RMSNorm, softmax, rotary, attention,
+//!   SwiGLU). candle's fused `softmax_last_dim` / `rms_norm` / `rope` record no backward pass, so each
+//!   layer uses them only when nothing in its inputs is tracked for gradients and falls back to a
+//!   composite, differentiable form otherwise.
+//! - [`qwen2_5_vl`]: the Qwen2.5-VL backbone (config, image processor, vision tower, M-RoPE LLM,
+//!   loader for Hugging Face folders, tokenizer + chat template, greedy generation, benchmarks).
+//! - [`policy`]: the bridging VLA — the action expert sharing each attention layer with the LLM, the
+//!   `wrist3d → eef6d → gripper` suffix with its masks, flow matching, cached sampling, the small tokenizer
+//!   of the `tiny` / `sim-s` presets, checkpoint folders and `init`.
+
+pub mod error;
+pub mod layers;
+pub mod policy;
+pub mod qwen2_5_vl;
+
+pub use error::{ModelError, Result};
+
+/// The GPU when this crate was built with `cuda` and one is present, else the CPU.
+pub fn default_device() -> Result<candle_core::Device> {
+    Ok(candle_core::Device::cuda_if_available(0)?)
+}

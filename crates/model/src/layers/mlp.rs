@@ -1,0 +1,32 @@
+//! SwiGLU feed-forward `down(silu(gate(x)) ⊙ up(x))` with `gate_proj`, `up_proj`, `down_proj`.
+//!
+//! Shapes: `x: (..., d) -> (..., d)` through an intermediate width `m`. The LLM's projections have
+//! no bias, the vision tower's have one.
+
+use candle_core::{Result, Tensor};
+use candle_nn::VarBuilder;
+
+use super::Linear;
+
+/// Qwen's gated MLP.
+#[derive(Debug, Clone)]
+pub struct SwiGlu {
+    gate_proj: Linear,
+    up_proj: Linear,
+    down_proj: Linear,
+}
+
+impl SwiGlu {
+    pub fn new(vb: VarBuilder, dim: usize, inter: usize, bias: bool) -> Result<Self> {
+        Ok(Self {
+            gate_proj: Linear::new(vb.pp("gate_proj"), dim, inter, bias)?,
+            up_proj: Linear::new(vb.pp("up_proj"), dim, inter, bias)?,
+            down_proj: Linear::new(vb.pp("down_proj"), inter, dim, bias)?,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let gate = self.gate_proj.forward(x)?.silu()?;
+        self.down_proj.forward(&(gate * self.up_proj.forward(x)?)?)
+    }
+}

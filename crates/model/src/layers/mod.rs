@@ -1,0 +1,27 @@
+//! Differentiable layers on `candle-core` / `candle-nn`, one concept per file.
+//!
+//! candle 0.11.1's fused `softmax_last_dim`, `rms_norm`, `layer_norm` and `rope` record no backward
+//! pass: a gradient through them is silently lost. Each layer here therefore checks whether any
+//! input is tracked ([`is_tracked`]) and then uses a composite form built from ops that do have a
+//! backward pass; untracked inference (weights loaded from safetensors) keeps the fused kernels.
+
+pub mod attention;
+pub mod linear;
+pub mod mlp;
+pub mod rms_norm;
+pub mod rotary;
+pub mod softmax;
+
+pub use attention::{causal_mask, scaled_dot_product_attention};
+pub use linear::Linear;
+pub use mlp::SwiGlu;
+pub use rms_norm::RmsNorm;
+pub use rotary::RotaryTable;
+pub use softmax::softmax_last_dim;
+
+use candle_core::Tensor;
+
+/// True when a gradient would flow through `t` (a variable, or computed from one with grad tracking).
+pub fn is_tracked(t: &Tensor) -> bool {
+    t.track_op()
+}

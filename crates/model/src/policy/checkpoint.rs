@@ -1,0 +1,283 @@
+//! Policy checkpoint folders and initialisation (SPEC §4, `bridgevla init`).
+//!
+//! A folder holds: `policy.json` ([`PolicyConfig`]), `config.json` (the VLM's, in the hub's flat layout, so
+//! the folder is also a Qwen2.5-VL folder), `model.safetensors` (VLM under its Hugging Face names, the
+//! expert under `action.*`), `tokenizer.json` and `tokenizer_config.json` (with the chat template),
+//! `preprocessor_config.json`, and `norm_stats.json` once statistics exist. Training adds its resume state
+//! next to these.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use serde_json::json;
+
+use super::model::{BridgePolicy, PolicyConfig};
+use super::tokenizer::{SMALL_CHAT_TEMPLATE, small_chat_tokenizer};
+use crate::error::{ModelError, Result};
+use crate::qwen2_5_vl::chat::{ChatTokenizer, find_template};
+use crate::qwen2_5_vl::config::Qwen25VlConfig;
+use crate::qwen2_5_vl::loader::weight_files;
+use crate::qwen2_5_vl::model::NameLayout;
+use crate::qwen2_5_vl::processor::ImageProcessor;
+
+/// A policy with its trainable variables and what a checkpoint folder needs to rebuild it.
+pub struct PolicyBundle {
+    pub policy: BridgePolicy,
+    pub varmap: VarMap,
+    pub vlm_config: Qwen25VlConfig,
+    pub chat_template: String,
+}
+
+fn io(path: &Path, error: std::io::Error) -> ModelError {
+    ModelError::Io {
+        path: path.to_path_buf(),
+        error,
+    }
+}
+
+fn write_json(path: &Path, v: &serde_json::Value) -> Result<()> {
+    let text = serde_json::to_string_pretty(v).unwrap_or_default();
+    std::fs::write(path, text).map_err(|e| io(path, e))
+}
+
+/// The VLM config in the hub's flat `config.json` layout (what `Qwen25VlConfig::from_file` reads back).
+pub fn vlm_config_json(c: &Qwen25VlConfig) -> serde_json::Value {
+    let (t, v) = (&c.text, &c.vision);
+    json!({
+        "architectures": ["Qwen2_5_VLForConditionalGeneration"],
+        "model_type": "qwen2_5_vl",
+        "hidden_size": t.hidden_size,
+        "intermediate_size": t.intermediate_size,
+        "num_hidden_layers": t.num_hidden_layers,
+        "num_attention_heads": t.num_attention_heads,
+        "num_key_value_heads": t.num_key_value_heads,
+        "rms_norm_eps": t.rms_norm_eps,
+        "rope_theta": t.rope_theta,
+        "rope_scaling": {"type": "mrope", "mrope_section": t.mrope_section},
+        "vocab_size": t.vocab_size,
+        "tie_word_embeddings": t.tie_word_embeddings,
+        "hidden_act": "silu",
+        "image_token_id": c.image_token_id,
+        "video_token_id": c.video_token_id,
+        "vision_start_token_id": c.vision_start_token_id,
+        "vision_end_token_id": c.vision_end_token_id,
+        "eos_token_id": c.eos_token_ids,
+        "vision_config": {
+            "depth": v.depth,
+            "hidden_size": v.hidden_size,
+            "intermediate_size": v.intermediate_size,
+            "num_heads": v.num_heads,
+            "in_channels": v.in_channels,
+            "out_hidden_size": v.out_hidden_size,
+            "patch_size": v.patch_size,
+            "spatial_merge_size": v.spatial_merge_size,
+            "temporal_patch_size": v.temporal_patch_size,
+            "window_size": v.window_size,
+            "fullatt_block_indexes": v.fullatt_block_indexes,
+            "hidden_act": "silu"
+        }
+    })
+}
+
+fn preprocessor_json(p: &ImageProcessor) -> serde_json::Value {
+    json!({
+        "image_processor_type": "Qwen2VLImageProcessor",
+        "min_pixels": p.min_pixels,
+        "max_pixels": p.max_pixels,
+        "patch_size": p.patch_size,
+        "temporal_patch_size": p.temporal_patch_size,
+        "merge_size": p.merge_size,
+        "image_mean": p.mean,
+        "image_std": p.std,
+        "rescale_factor": p.rescale_factor,
+        "do_rescale": true,
+        "do_normalize": true
+    })
+}
+
+impl PolicyBundle {
+    fn build(
+        cfg: PolicyConfig,
+        vlm_config: Qwen25VlConfig,
+        chat: ChatTokenizer,
+        chat_template: String,
+        processor: ImageProcessor,
+        device: &Device,
+    ) -> Result<Self> {
+        let varmap = VarMap::new();
+        let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
+        let policy = BridgePolicy::new(vb, &vlm_config, NameLayout::Flat, cfg, chat, processor)?;
+        Ok(PolicyBundle {
+            policy,
+            varmap,
+            vlm_config,
+            chat_template,
+        })
+    }
+
+    /// A fresh policy of a preset: random weights, or the VLM's weights, tokenizer, template and image
+    /// processor from a Hugging Face Qwen2.5-VL folder (the expert stays random).
+    pub fn init(preset: &str, vlm_folder: Option<&Path>, device: &Device) -> Result<Self> {
+        let cfg = PolicyConfig::preset(preset).ok_or_else(|| ModelError::InvalidConfig {
+            path: "--preset".into(),
+            field: "preset".into(),
+            reason: format!("unknown preset {preset:?} (expected tiny, sim-s or bridge-4b)"),
+        })?;
+        let Some(folder) = vlm_folder else {
+            let vlm = Qwen25VlConfig::preset(preset).unwrap_or_else(Qwen25VlConfig::tiny);
+            let chat = small_chat_tokenizer(vlm.text.vocab_size)?;
+            return Self::build(
+                cfg,
+                vlm,
+                chat,
+                SMALL_CHAT_TEMPLATE.into(),
+                ImageProcessor::default(),
+                device,
+            );
+        };
+        let vlm = Qwen25VlConfig::from_file(&folder.join("config.json"))?;
+        let chat = ChatTokenizer::from_folder(folder)?;
+        let (template, _) = find_template(folder)?;
+        let pre = folder.join("preprocessor_config.json");
+        let processor = if pre.exists() {
+            ImageProcessor::from_file(&pre)?
+        } else {
+            ImageProcessor::default()
+        };
+        let bundle = Self::build(cfg, vlm, chat, template, processor, device)?;
+        bundle.load_vlm_weights(folder)?;
+        Ok(bundle)
+    }
+
+    /// Copies every VLM tensor from a Hugging Face folder (flat or nested names, one or many shards).
+    fn load_vlm_weights(&self, folder: &Path) -> Result<()> {
+        let files = weight_files(folder)?;
+        // SAFETY: memory-mapping a file the user pointed at; it is only read.
+        let st = unsafe { candle_core::safetensors::MmapedSafetensors::multi(&files)? };
+        let names: Vec<String> = st.tensors().into_iter().map(|(n, _)| n).collect();
+        let nested = names
+            .iter()
+            .any(|n| n.starts_with("model.language_model.") || n.starts_with("model.visual."));
+        let vars = self
+            .varmap
+            .data()
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("VarMap lock poisoned".into()))?;
+        for (name, var) in vars.iter().filter(|(n, _)| !n.starts_with("action.")) {
+            let file_name = match (nested, name) {
+                (true, n) if n.starts_with("visual.") => format!("model.{n}"),
+                (true, n) if n.starts_with("model.") => n.replacen("model.", "model.language_model.", 1),
+                (_, n) => n.clone(),
+            };
+            if !names.contains(&file_name) {
+                return Err(ModelError::MissingWeight {
+                    name: file_name,
+                    folder: folder.to_path_buf(),
+                });
+            }
+            let t = st.load(&file_name, var.device())?.to_dtype(DType::F32)?;
+            if t.dims() != var.dims() {
+                return Err(ModelError::WeightShape {
+                    folder: folder.to_path_buf(),
+                    name: file_name,
+                    expected: var.dims().to_vec(),
+                    got: t.dims().to_vec(),
+                });
+            }
+            var.set(&t)?;
+        }
+        Ok(())
+    }
+
+    /// Writes the checkpoint files into `dir` (which must exist); `norm_stats` is the JSON text of
+    /// `norm_stats.json`, when there is one.
+    pub fn save(&self, dir: &Path, norm_stats: Option<&str>) -> Result<()> {
+        let p = &self.policy;
+        write_json(
+            &dir.join("policy.json"),
+            &serde_json::to_value(&p.cfg).unwrap_or_default(),
+        )?;
+        write_json(&dir.join("config.json"), &vlm_config_json(&self.vlm_config))?;
+        write_json(
+            &dir.join("preprocessor_config.json"),
+            &preprocessor_json(&p.processor),
+        )?;
+        write_json(
+            &dir.join("tokenizer_config.json"),
+            &json!({"chat_template": self.chat_template}),
+        )?;
+        let tok_path = dir.join("tokenizer.json");
+        let tok = p
+            .chat
+            .tokenizer()
+            .to_string(false)
+            .map_err(|e| ModelError::Tokenizer {
+                path: tok_path.clone(),
+                reason: e.to_string(),
+            })?;
+        std::fs::write(&tok_path, tok).map_err(|e| io(&tok_path, e))?;
+        if let Some(stats) = norm_stats {
+            let path = dir.join("norm_stats.json");
+            std::fs::write(&path, stats).map_err(|e| io(&path, e))?;
+        }
+        let tensors: HashMap<String, Tensor> = {
+            let vars = self
+                .varmap
+                .data()
+                .lock()
+                .map_err(|_| candle_core::Error::Msg("VarMap lock poisoned".into()))?;
+            vars.iter()
+                .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
+                .collect()
+        };
+        candle_core::safetensors::save(&tensors, dir.join("model.safetensors"))?;
+        Ok(())
+    }
+
+    /// Rebuilds a policy from a checkpoint folder; every tensor must be present with its shape.
+    pub fn load(dir: &Path, device: &Device) -> Result<Self> {
+        let cfg_path = dir.join("policy.json");
+        let text = std::fs::read_to_string(&cfg_path).map_err(|e| io(&cfg_path, e))?;
+        let cfg: PolicyConfig = serde_json::from_str(&text).map_err(|error| ModelError::Json {
+            path: cfg_path,
+            error,
+        })?;
+        let vlm = Qwen25VlConfig::from_file(&dir.join("config.json"))?;
+        let chat = ChatTokenizer::from_folder(dir)?;
+        let (template, _) = find_template(dir)?;
+        let processor = ImageProcessor::from_file(&dir.join("preprocessor_config.json"))?;
+        let bundle = Self::build(cfg, vlm, chat, template, processor, device)?;
+        let weights = dir.join("model.safetensors");
+        // SAFETY: as above, a read-only map of the checkpoint's own file.
+        let st = unsafe { candle_core::safetensors::MmapedSafetensors::new(&weights)? };
+        let stored: std::collections::HashSet<String> = st.tensors().into_iter().map(|(n, _)| n).collect();
+        {
+            let vars = bundle
+                .varmap
+                .data()
+                .lock()
+                .map_err(|_| candle_core::Error::Msg("VarMap lock poisoned".into()))?;
+            for (name, var) in vars.iter() {
+                if !stored.contains(name) {
+                    return Err(ModelError::MissingWeight {
+                        name: name.clone(),
+                        folder: dir.to_path_buf(),
+                    });
+                }
+                let t = st.load(name, device)?;
+                if t.dims() != var.dims() {
+                    return Err(ModelError::WeightShape {
+                        folder: dir.to_path_buf(),
+                        name: name.clone(),
+                        expected: var.dims().to_vec(),
+                        got: t.dims().to_vec(),
+                    });
+                }
+                var.set(&t)?;
+            }
+        }
+        Ok(bundle)
+    }
+}

@@ -1,0 +1,106 @@
+//! Action chunks for control (SPEC §5): the prefix K/V computed once per observation, 5 Euler steps of the
+//! expert with the target set `{eef6d, gripper}`, unnormalized with the checkpoint's statistics. When
+//! `wrist3d` is asked for it comes from a separate `{wrist3d}` draw on the same prefix cache, so asking for
+//! it never changes the actions.
+
+use bridgevla_actions::rng::CounterRng;
+use bridgevla_actions::{Component, ComponentSet, Normalizer};
+use candle_core::Tensor;
+
+use super::model::BridgePolicy;
+use crate::error::Result;
+
+/// One observation: the three views (head, left wrist, right wrist), each `image_size² × 3` u8 and already
+/// letterboxed (black where a view is missing), and the instruction.
+#[derive(Debug, Clone, Copy)]
+pub struct ChunkRequest<'a> {
+    pub views: [&'a [u8]; 3],
+    pub prompt: &'a str,
+}
+
+/// One chunk, unnormalized: relative `eef6d` (k×12), gripper (k×2, raw; threshold at 0.5 to execute),
+/// and `wrist3d` (k×6, head-camera frame at t) when asked for.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PredictedChunk {
+    pub eef6d: Vec<f64>,
+    pub gripper: Vec<f64>,
+    pub wrist3d: Option<Vec<f64>>,
+}
+
+impl BridgePolicy {
+    /// Gaussian noise `(b, k, d_c)` for the three components, from `seed` (sample j uses `seed + j`).
+    fn noise(&self, b: usize, seed: u64) -> Result<[Tensor; 3]> {
+        let k = self.cfg.horizon;
+        let device = self.device();
+        let make = |c: Component| -> Result<Tensor> {
+            let mut v = Vec::with_capacity(b * k * c.dim());
+            for j in 0..b {
+                let mut rng = CounterRng::from_seed(
+                    seed.wrapping_add(j as u64)
+                        .wrapping_mul(3)
+                        .wrapping_add(c.index() as u64),
+                );
+                v.extend(rng.normals(k * c.dim()));
+            }
+            Ok(Tensor::from_vec(v, (b, k, c.dim()), &device)?)
+        };
+        Ok([
+            make(Component::Wrist3d)?,
+            make(Component::Eef6d)?,
+            make(Component::Gripper)?,
+        ])
+    }
+
+    /// Chunks for a batch of observations.
+    pub fn predict(
+        &self,
+        requests: &[ChunkRequest<'_>],
+        normalizer: &Normalizer,
+        seed: u64,
+        with_wrist3d: bool,
+    ) -> Result<Vec<PredictedChunk>> {
+        let prefixes = requests
+            .iter()
+            .map(|r| self.prefix(&r.views, r.prompt))
+            .collect::<Result<Vec<_>>>()?;
+        let (ctx, _) = self.context(&prefixes)?;
+        let b = requests.len();
+        let exec: ComponentSet = [Component::Eef6d, Component::Gripper].into_iter().collect();
+        let x = self.sample(&ctx, &self.noise(b, seed)?, exec)?;
+        let w = if with_wrist3d {
+            let noise = self.noise(b, seed.wrapping_add(0x5bd1_e995))?;
+            Some(self.sample(&ctx, &noise, ComponentSet::single(Component::Wrist3d))?)
+        } else {
+            None
+        };
+        let rows = |t: &Tensor, j: usize, c: Component| -> Result<Vec<f64>> {
+            let mut v: Vec<f64> = t
+                .narrow(0, j, 1)?
+                .flatten_all()?
+                .to_vec1::<f32>()?
+                .into_iter()
+                .map(f64::from)
+                .collect();
+            normalizer
+                .unnormalize(c, &mut v)
+                .map_err(|e| crate::error::ModelError::Shape {
+                    op: "unnormalize",
+                    expected: c.to_string(),
+                    got: e.to_string(),
+                })?;
+            Ok(v)
+        };
+        (0..b)
+            .map(|j| {
+                Ok(PredictedChunk {
+                    eef6d: rows(&x[1], j, Component::Eef6d)?,
+                    gripper: rows(&x[2], j, Component::Gripper)?,
+                    wrist3d: w
+                        .as_ref()
+                        .map(|w| rows(&w[0], j, Component::Wrist3d))
+                        .transpose()?,
+                })
+            })
+            .collect()
+    }
+}

@@ -1,0 +1,19 @@
+//! The bridging VLA policy (SPEC §4–§5): the Qwen2.5-VL prefix, the action expert sharing its attention,
+//! the interleaved `wrist3d → eef6d → gripper` suffix with masks for absent blocks, flow matching and
+//! cached sampling.
+
+pub mod bench;
+pub mod checkpoint;
+pub mod expert;
+pub mod flow;
+pub mod infer;
+pub mod model;
+pub mod suffix;
+pub mod tokenizer;
+
+pub use checkpoint::PolicyBundle;
+pub use expert::{ActionExpert, ExpertDims, ExpertLayer};
+pub use flow::{FlowLoss, PrefixContext, SuffixModel};
+pub use infer::{ChunkRequest, PredictedChunk};
+pub use model::{BridgePolicy, PolicyConfig};
+pub use suffix::{ActionTokens, SuffixAttention, sincos_time, suffix_mask, suffix_rope};

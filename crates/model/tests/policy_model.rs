@@ -1,0 +1,257 @@
+//! The whole tiny policy: views + instruction → prefix → chunk; batching right-padded prefixes changes
+//! nothing; every trainable tensor of the `tiny` preset gets a gradient from flow matching plus next-token
+//! prediction.
+
+use bridgevla_actions::{Component, ComponentSet};
+use bridgevla_model::policy::tokenizer::small_chat_tokenizer;
+use bridgevla_model::policy::{BridgePolicy, PolicyConfig};
+use bridgevla_model::qwen2_5_vl::config::Qwen25VlConfig;
+use bridgevla_model::qwen2_5_vl::model::NameLayout;
+use bridgevla_model::qwen2_5_vl::processor::ImageProcessor;
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+
+fn tiny() -> (VarMap, BridgePolicy) {
+    let varmap = VarMap::new();
+    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+    let vlm = Qwen25VlConfig::tiny();
+    let chat = small_chat_tokenizer(vlm.text.vocab_size).unwrap();
+    let cfg = PolicyConfig::preset("tiny").unwrap();
+    let policy = BridgePolicy::new(vb, &vlm, NameLayout::Flat, cfg, chat, ImageProcessor::default()).unwrap();
+    (varmap, policy)
+}
+
+fn view(seed: u8) -> Vec<u8> {
+    (0..56 * 56 * 3)
+        .map(|i| ((i * 7 + seed as usize * 31) % 251) as u8)
+        .collect()
+}
+
+fn noise(b: usize, k: usize, seed: f32) -> [Tensor; 3] {
+    let t = |d: usize, s: f32| {
+        Tensor::arange(0f32, (b * k * d) as f32, &Device::Cpu)
+            .unwrap()
+            .affine(0.37, s as f64)
+            .unwrap()
+            .sin()
+            .unwrap()
+            .reshape((b, k, d))
+            .unwrap()
+    };
+    [t(6, seed), t(12, seed + 1.0), t(2, seed + 2.0)]
+}
+
+#[test]
+fn views_and_prompt_become_a_chunk_and_padding_changes_nothing() {
+    let (_vm, policy) = tiny();
+    let (a, b, blank) = (view(1), view(2), vec![0u8; 56 * 56 * 3]);
+    let p0 = policy.prefix(&[&a, &blank, &blank], "open the drawer").unwrap();
+    let p1 = policy
+        .prefix(
+            &[&b, &a, &b],
+            "put the red cup into the bowl, then close the microwave",
+        )
+        .unwrap();
+    assert!(
+        p1.positions.len() > p0.positions.len(),
+        "different prompt lengths exercise padding"
+    );
+    let k = policy.cfg.horizon;
+    let targets: ComponentSet = [Component::Eef6d, Component::Gripper].into_iter().collect();
+    let (ctx, _) = policy.context(&[p0.clone(), p1]).unwrap();
+    let both = policy.sample(&ctx, &noise(2, k, 0.0), targets).unwrap();
+    assert_eq!(both[1].dims(), &[2, k, 12]);
+    assert!(
+        both[1]
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .all(|v| v.is_finite())
+    );
+    // Sample 0 alone, with no padding: the same chunk.
+    let (ctx0, _) = policy.context(&[p0]).unwrap();
+    let n = noise(2, k, 0.0).map(|t| t.narrow(0, 0, 1).unwrap());
+    let alone = policy.sample(&ctx0, &n, targets).unwrap();
+    for c in 1..3 {
+        let d = (both[c].narrow(0, 0, 1).unwrap() - &alone[c])
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(d < 1e-5, "component {c}: padded batch differs by {d}");
+    }
+}
+
+#[test]
+fn every_trainable_tensor_of_tiny_gets_a_gradient() {
+    let (varmap, policy) = tiny();
+    let (a, blank) = (view(3), vec![0u8; 56 * 56 * 3]);
+    let p0 = policy
+        .prefix(&[&a, &a, &a], "hang the left mug on the mug holder")
+        .unwrap();
+    let p1 = policy
+        .prefix(&[&a, &blank, &blank], "wipe the microwave top from left to right")
+        .unwrap();
+    let ids_len = p1.positions.len();
+    let (ctx, hidden) = policy.context(&[p0, p1]).unwrap();
+    let k = policy.cfg.horizon;
+    let ctx = ctx.repeat(2).unwrap();
+    let targets = vec![
+        ComponentSet::ALL,
+        [Component::Wrist3d, Component::Gripper].into_iter().collect(),
+        [Component::Eef6d, Component::Gripper].into_iter().collect(),
+        ComponentSet::single(Component::Wrist3d),
+    ];
+    let tau = Tensor::new(&[0.2f32, 0.4, 0.6, 0.8], &Device::Cpu).unwrap();
+    let fm = policy
+        .suffix
+        .flow_loss(
+            &ctx,
+            &noise(4, k, 5.0),
+            &noise(4, k, 9.0),
+            &tau,
+            &vec![vec![false; k]; 4],
+            &targets,
+        )
+        .unwrap();
+    // Sample 1 as a vision-language sample: its last few positions predict some tokens.
+    let mut labels = vec![vec![None; hidden.dim(1).unwrap()]; 2];
+    for (i, l) in labels[1].iter_mut().enumerate().take(ids_len).skip(ids_len - 4) {
+        *l = Some((i % 250) as u32);
+    }
+    let ntp = policy.next_token_loss(&hidden, &labels).unwrap();
+    let loss = (fm.per_draw.mean_all().unwrap() + ntp).unwrap();
+    let grads = loss.backward().unwrap();
+    let vars = varmap.data().lock().unwrap();
+    let missing: Vec<&String> = vars
+        .iter()
+        .filter(|(_, v)| {
+            !grads
+                .get(v.as_tensor())
+                .is_some_and(|g| g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0)
+        })
+        .map(|(n, _)| n)
+        .collect();
+    assert!(vars.len() > 50, "{} tensors", vars.len());
+    assert!(missing.is_empty(), "no gradient reached {missing:?}");
+}
+
+#[test]
+fn checkpoints_round_trip_and_init_reads_a_hub_folder() {
+    use bridgevla_model::policy::PolicyBundle;
+    let dev = Device::Cpu;
+    let dir = std::env::temp_dir().join(format!("bridgevla-policy-ckpt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let a = PolicyBundle::init("tiny", None, &dev).unwrap();
+    a.save(&dir, Some("{\"norm_stats\": {}}")).unwrap();
+    let b = PolicyBundle::load(&dir, &dev).unwrap();
+    assert_eq!(b.policy.cfg, a.policy.cfg);
+    assert_eq!(b.vlm_config, a.vlm_config);
+    let (va, vb) = (a.varmap.data().lock().unwrap(), b.varmap.data().lock().unwrap());
+    assert_eq!(va.len(), vb.len());
+    for (name, v) in va.iter() {
+        let w = &vb[name];
+        let (x, y): (Vec<f32>, Vec<f32>) = (
+            v.as_tensor().flatten_all().unwrap().to_vec1().unwrap(),
+            w.as_tensor().flatten_all().unwrap().to_vec1().unwrap(),
+        );
+        assert_eq!(x, y, "{name} changed through save/load");
+    }
+    drop((va, vb));
+    // A missing tensor is named.
+    let weights = dir.join("model.safetensors");
+    let st = candle_core::safetensors::load(&weights, &dev).unwrap();
+    let mut fewer = st.clone();
+    fewer.remove("action.action_in_proj.eef6d.weight");
+    candle_core::safetensors::save(&fewer, &weights).unwrap();
+    let err = PolicyBundle::load(&dir, &dev).err().expect("missing tensor");
+    assert!(
+        err.to_string().contains("action.action_in_proj.eef6d.weight"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn init_takes_the_vlm_from_hub_folders_in_both_layouts() {
+    use bridgevla_model::policy::PolicyBundle;
+    let dev = Device::Cpu;
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/qwen");
+    for (folder, prefix) in [("tiny_flat", "model."), ("tiny_nested", "model.language_model.")] {
+        let folder = root.join(folder);
+        let bundle = PolicyBundle::init("tiny", Some(&folder), &dev).unwrap();
+        let files = bridgevla_model::qwen2_5_vl::loader::weight_files(&folder).unwrap();
+        let st = unsafe { candle_core::safetensors::MmapedSafetensors::multi(&files).unwrap() };
+        let want = st
+            .load(&format!("{prefix}layers.0.self_attn.q_proj.weight"), &dev)
+            .unwrap();
+        let vars = bundle.varmap.data().lock().unwrap();
+        let got = vars["model.layers.0.self_attn.q_proj.weight"].as_tensor();
+        let d = (got - want.to_dtype(DType::F32).unwrap())
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert_eq!(d, 0.0, "{folder:?}");
+        assert!(vars.keys().any(|k| k.starts_with("action.expert.")));
+    }
+    let err = PolicyBundle::init("huge", None, &dev)
+        .err()
+        .expect("unknown preset");
+    assert!(err.to_string().contains("huge"), "{err}");
+}
+
+#[test]
+fn predictions_are_unnormalized_and_asking_for_wrist3d_changes_nothing() {
+    use bridgevla_actions::{NormMode, NormStats, NormStatsFile, Normalizer};
+    use bridgevla_model::policy::ChunkRequest;
+    let (_vm, policy) = tiny();
+    let (a, blank) = (view(5), vec![0u8; 56 * 56 * 3]);
+    let reqs = [
+        ChunkRequest {
+            views: [&a, &blank, &blank],
+            prompt: "open the drawer",
+        },
+        ChunkRequest {
+            views: [&a, &a, &a],
+            prompt: "close the drawer",
+        },
+    ];
+    let identity = Normalizer::new(NormStatsFile::default(), NormMode::Quantile);
+    let mut stats = NormStatsFile::default();
+    let s = |d: usize| NormStats {
+        mean: vec![0.0; d],
+        std: vec![1.0; d],
+        q01: vec![-0.5; d],
+        q99: vec![1.5; d],
+    };
+    stats.insert(Component::Eef6d, s(12));
+    let scaled = Normalizer::new(stats, NormMode::Quantile);
+    let plain = policy.predict(&reqs, &identity, 7, false).unwrap();
+    let with_w = policy.predict(&reqs, &scaled, 7, true).unwrap();
+    let k = policy.cfg.horizon;
+    for (p, q) in plain.iter().zip(&with_w) {
+        assert_eq!(p.eef6d.len(), k * 12);
+        assert!(p.wrist3d.is_none());
+        assert_eq!(q.wrist3d.as_ref().map(Vec::len), Some(k * 6));
+        // Same draw; the statistics map y to (y + 1)/2·(2 + 1e-6) − 0.5, and the gripper to (y + 1)/2 both times.
+        for (y, x) in p.eef6d.iter().zip(&q.eef6d) {
+            assert!(
+                (x - ((y + 1.0) / 2.0 * (2.0 + 1e-6) - 0.5)).abs() < 1e-5,
+                "{y} -> {x}"
+            );
+        }
+        assert_eq!(p.gripper, q.gripper);
+    }
+    // The seed decides the draw.
+    let other = policy.predict(&reqs, &identity, 8, false).unwrap();
+    assert_ne!(other[0].eef6d, plain[0].eef6d);
+}
