@@ -8,17 +8,20 @@
 //! - [`protocol`] — the request ([`Observation`]) and reply layouts, with validation that names the bad key.
 //! - [`server`] — the websocket server with `/healthz`, request batching across clients and error frames
 //!   (text + close 1011); any [`Policy`] plugs in.
+//! - [`model_policy`] — a trained checkpoint as the server's [`Policy`] ([`ModelPolicy`]).
 //! - [`client`] — a blocking client ([`PolicyClient`]).
 //! - [`execution`] — temporal ensembling of absolute poses and re-expression of a chunk's remainder for
 //!   real-time chunking.
 
 pub mod client;
 pub mod execution;
+pub mod model_policy;
 pub mod protocol;
 pub mod server;
 pub mod wire;
 
 pub use client::{ClientError, PolicyClient, Reply};
 pub use execution::{TemporalEnsemble, reexpress_remainder};
+pub use model_policy::ModelPolicy;
 pub use protocol::{ACTION_COLUMNS, ImageU8, Observation, PolicyOutput, RequestError};
 pub use server::{Policy, ServerConfig, ServerHandle, spawn};

@@ -182,11 +182,7 @@ fn bad_requests_get_an_error_frame_and_the_server_keeps_serving() {
         "expected a map",
     );
     expect_error(&url, Message::Text("hello".into()), "binary");
-    expect_error(
-        &url,
-        Message::Binary(vec![0u8; 2 << 20].into()),
-        "bad websocket message",
-    );
+    expect_oversize_rejected(&url, 2 << 20);
     let fail = request_with(|m| set(m, "prompt", "fail".into()));
     expect_error(&url, fail, "the policy refused");
 

@@ -58,6 +58,8 @@ impl Policy for EchoPolicy {
     }
 }
 
+// Shared by several test binaries; not every one uses it.
+#[allow(dead_code)]
 pub fn observation(prompt: &str, first_byte: u8) -> Observation {
     let mut data = vec![0u8; 8 * 6 * 3];
     data[0] = first_byte;
