@@ -1,0 +1,460 @@
+//! The training loader: a weighted mixture of datasets streamed as batches of [`Sample`]s.
+//!
+//! Per sample: three views letterboxed to `image_size` (`3 × image_size² × 3` u8; black where a
+//! view is missing or the dataset's wrist views are blank), the instruction, and the action chunk
+//! (`wrist3d` k×6, `eef6d` k×12, `gripper` k×2 as f64, `is_pad` k) of the components the dataset
+//! supervises ∩ the stage's set, optionally normalized.
+//!
+//! Determinism: sample `g` of the run (global id, `g = step·B·world + rank·B + j`) is drawn with a
+//! counter-based hash of `(seed, g)`: first the dataset by weight, then a step uniformly over the
+//! dataset's steps at `action_hz` (so episodes weigh by length). The stream is therefore the same
+//! for any number of worker threads, and ranks draw disjoint ids. Nothing is loaded whole: a sample
+//! reads its episode's poses (cached) and only its own frames.
+//!
+//! Bad episodes are reported once (see [`Loader::skipped`]) and never drawn again; the draw moves on.
+
+use std::collections::{HashMap, HashSet};
+use std::path::PathBuf;
+use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+
+use bridgevla_actions::{
+    ActionChunk, Component, ComponentSet, HandToGripper, HumanActions, Normalizer, PoseTrack, WristViews,
+    extract_chunk, resample,
+};
+
+use crate::chunks::{components_for, pose_track};
+use crate::episode::{Episode, SourceKind, View};
+use crate::error::{DataError, Result};
+use crate::image::{RgbImage, letterbox};
+use crate::recipe::DataEntry;
+use crate::source::DatasetSource;
+use crate::stats::open_entry;
+
+/// Loader settings.
+#[derive(Debug, Clone)]
+pub struct LoaderConfig {
+    pub action_hz: f64,
+    pub horizon: usize,
+    /// Side of the letterboxed square views (`sim-s` 112, `bridge-4b` 224).
+    pub image_size: usize,
+    /// Samples per batch on this rank.
+    pub batch_size: usize,
+    pub seed: u64,
+    pub rank: usize,
+    pub world_size: usize,
+    /// Worker threads (SPEC §10: one on CPU).
+    pub workers: usize,
+    /// Batches each worker may prepare ahead.
+    pub prefetch: usize,
+    /// The stage's supervised components (intersected with each dataset's).
+    pub stage_components: ComponentSet,
+    /// Skip image decoding entirely (statistics, action-only benchmarks).
+    pub images: bool,
+    /// Episodes whose poses stay cached.
+    pub cache_episodes: usize,
+    /// Bridging (the paper) or the 6-DoF human baseline (Table 3): a configuration switch.
+    pub human_actions: HumanActions,
+    /// The fixed hand-to-gripper rotation per side applied to human wrists under `SixDof`.
+    pub hand_to_gripper: HandToGripper,
+}
+
+impl LoaderConfig {
+    /// Defaults for a preset's image size and horizon: 15 Hz, one worker, 4 batches ahead.
+    pub fn new(image_size: usize, horizon: usize, batch_size: usize) -> Self {
+        LoaderConfig {
+            action_hz: 15.0,
+            horizon,
+            image_size,
+            batch_size,
+            seed: 0,
+            rank: 0,
+            world_size: 1,
+            workers: 1,
+            prefetch: 4,
+            stage_components: ComponentSet::ALL,
+            images: true,
+            cache_episodes: 256,
+            human_actions: HumanActions::Bridging,
+            hand_to_gripper: HandToGripper::default(),
+        }
+    }
+}
+
+/// One training sample.
+#[derive(Debug, Clone)]
+pub struct Sample {
+    pub global_id: u64,
+    pub dataset: usize,
+    pub episode: usize,
+    /// Step index at `action_hz` inside the episode.
+    pub step: usize,
+    pub source_kind: SourceKind,
+    pub instruction: String,
+    /// Head, left wrist, right wrist, letterboxed; black where absent or blank.
+    pub images: Vec<RgbImage>,
+    /// Whether each view holds a real image.
+    pub image_present: [bool; 3],
+    pub chunk: ActionChunk,
+}
+
+/// A batch of samples.
+#[derive(Debug, Clone)]
+pub struct Batch {
+    pub step: u64,
+    pub samples: Vec<Sample>,
+}
+
+/// An episode the loader left out.
+#[derive(Debug, Clone)]
+pub struct SkippedEpisode {
+    pub dataset: PathBuf,
+    pub episode: usize,
+    pub error: String,
+}
+
+struct Entry {
+    source: DatasetSource,
+    entry: DataEntry,
+    /// Cumulative step counts per episode (estimated from metadata for LeRobot).
+    cum_steps: Vec<u64>,
+}
+
+struct CachedEpisode {
+    ep: Episode,
+    track: PoseTrack,
+    source_frame: Vec<usize>,
+}
+
+struct Shared {
+    entries: Vec<Entry>,
+    weights: Vec<f64>,
+    cfg: LoaderConfig,
+    normalizer: Option<Normalizer>,
+    cache: Mutex<HashMap<(usize, usize), Arc<CachedEpisode>>>,
+    bad: Mutex<HashSet<(usize, usize)>>,
+    skipped: Mutex<Vec<SkippedEpisode>>,
+}
+
+/// SplitMix64: a counter-based generator; `mix(seed, a, b)` is a uniform 64-bit value.
+fn mix(seed: u64, a: u64, b: u64) -> u64 {
+    let mut z = seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    for _ in 0..2 {
+        z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+    }
+    z
+}
+
+fn unit(x: u64) -> f64 {
+    (x >> 11) as f64 / (1u64 << 53) as f64
+}
+
+impl Shared {
+    fn episode(&self, d: usize, e: usize) -> Result<Arc<CachedEpisode>> {
+        if let Some(c) = self.cache.lock().ok().and_then(|c| c.get(&(d, e)).cloned()) {
+            return Ok(c);
+        }
+        let entry = &self.entries[d];
+        let path = entry.source.episode_path(e);
+        // EgoDex frames come from the episode's own video source; LeRobot frames are read by row.
+        let with_images = self.cfg.images && matches!(entry.source, DatasetSource::EgoDex { .. });
+        let mut ep = entry.source.read_episode(e, with_images)?;
+        if let Some(k) = entry.entry.source_kind {
+            ep.source_kind = k;
+        }
+        let mut track = pose_track(&ep, &path)?;
+        if ep.source_kind.is_human() && self.cfg.human_actions == HumanActions::SixDof {
+            track = self.cfg.hand_to_gripper.apply(track);
+        }
+        let r = resample(&track, &ep.all_timestamps(), self.cfg.action_hz).map_err(|source| {
+            DataError::Action {
+                path: path.clone(),
+                source,
+            }
+        })?;
+        let c = Arc::new(CachedEpisode {
+            ep,
+            track: r.track,
+            source_frame: r.source_frame,
+        });
+        if let Ok(mut cache) = self.cache.lock() {
+            if cache.len() >= self.cfg.cache_episodes {
+                // Drop an arbitrary entry: access is uniform at random, so LRU would buy little.
+                if let Some(k) = cache.keys().next().copied() {
+                    cache.remove(&k);
+                }
+            }
+            cache.insert((d, e), c.clone());
+        }
+        Ok(c)
+    }
+
+    fn mark_bad(&self, d: usize, e: usize, err: &DataError) {
+        let fresh = self.bad.lock().map(|mut b| b.insert((d, e))).unwrap_or(false);
+        if fresh && let Ok(mut s) = self.skipped.lock() {
+            s.push(SkippedEpisode {
+                dataset: self.entries[d].entry.path.clone(),
+                episode: e,
+                error: err.to_string(),
+            });
+        }
+    }
+
+    fn is_bad(&self, d: usize, e: usize) -> bool {
+        self.bad.lock().map(|b| b.contains(&(d, e))).unwrap_or(false)
+    }
+
+    /// Draws and assembles global sample `g`; retries with fresh draws past bad or padded picks.
+    fn sample(&self, g: u64) -> Result<Sample> {
+        for attempt in 0..64u64 {
+            let r = mix(self.cfg.seed, g, attempt);
+            let total: f64 = self.weights.iter().sum();
+            let mut u = unit(r) * total;
+            let mut d = self.weights.len() - 1;
+            for (i, w) in self.weights.iter().enumerate() {
+                if u < *w {
+                    d = i;
+                    break;
+                }
+                u -= w;
+            }
+            let cum = &self.entries[d].cum_steps;
+            let Some(&n) = cum.last() else { continue };
+            if n == 0 {
+                continue;
+            }
+            let s = mix(self.cfg.seed ^ 0x5A5A, g, attempt) % n;
+            let e = cum.partition_point(|&c| c <= s);
+            if self.is_bad(d, e) {
+                continue;
+            }
+            let step = (s - if e == 0 { 0 } else { cum[e - 1] }) as usize;
+            match self.assemble(g, d, e, step) {
+                Ok(Some(sample)) => return Ok(sample),
+                Ok(None) => continue,
+                Err(err) => self.mark_bad(d, e, &err),
+            }
+        }
+        Err(DataError::Invalid {
+            what: format!("sample {g}"),
+            message: "64 draws found no valid sample".into(),
+        })
+    }
+
+    fn assemble(&self, g: u64, d: usize, e: usize, step: usize) -> Result<Option<Sample>> {
+        let c = self.episode(d, e)?;
+        let cfg = &self.cfg;
+        // Metadata step counts are estimates: clamp to the episode's real resampled length.
+        let t = step.min(c.track.len() - 1);
+        let entry = &self.entries[d];
+        let path = entry.source.episode_path(e);
+        let act = |source| DataError::Action {
+            path: path.clone(),
+            source,
+        };
+        let set = entry
+            .entry
+            .supervise
+            .unwrap_or_else(|| components_for(&c.ep, cfg.human_actions))
+            .intersect(cfg.stage_components);
+        let set = if c.ep.gripper.is_none() {
+            set.without(Component::Gripper)
+        } else {
+            set
+        };
+        let mut chunk = extract_chunk(&c.track, t, cfg.horizon, set).map_err(act)?;
+        if chunk.is_pad.iter().all(|p| *p) {
+            return Ok(None);
+        }
+        if let Some(norm) = &self.normalizer {
+            for comp in Component::ALL {
+                if let Some(v) = chunk.get_mut(comp) {
+                    norm.normalize(comp, v).map_err(act)?;
+                }
+            }
+        }
+        let kind = c.ep.source_kind;
+        let wrist_views = entry
+            .entry
+            .wrist_views
+            .unwrap_or(kind.supervision(Default::default()).wrist_views);
+        let mut images = Vec::with_capacity(3);
+        let mut present = [false; 3];
+        for (vi, view) in View::ALL.into_iter().enumerate() {
+            let blank = view != View::Head && wrist_views == WristViews::Blank;
+            let img = if cfg.images && !blank {
+                let frame = c.source_frame[t];
+                entry
+                    .source
+                    .read_frames(e, &c.ep, view, &[frame])?
+                    .and_then(|mut v| v.pop())
+            } else {
+                None
+            };
+            match img {
+                Some(img) => {
+                    present[vi] = true;
+                    images.push(letterbox(&img, cfg.image_size));
+                }
+                None => images.push(RgbImage::black(cfg.image_size, cfg.image_size)),
+            }
+        }
+        Ok(Some(Sample {
+            global_id: g,
+            dataset: d,
+            episode: e,
+            step: t,
+            source_kind: kind,
+            instruction: c.ep.instruction.clone(),
+            images,
+            image_present: present,
+            chunk,
+        }))
+    }
+
+    fn batch(&self, step: u64) -> Result<Batch> {
+        let b = self.cfg.batch_size as u64;
+        let base = step * b * self.cfg.world_size as u64 + self.cfg.rank as u64 * b;
+        let samples = (0..b).map(|j| self.sample(base + j)).collect::<Result<_>>()?;
+        Ok(Batch { step, samples })
+    }
+}
+
+/// A running loader: worker threads fill bounded queues; [`Loader::next_batch`] takes them in order.
+pub struct Loader {
+    shared: Arc<Shared>,
+    queues: Vec<Receiver<Result<Batch>>>,
+    workers: Vec<JoinHandle<()>>,
+    next: u64,
+    start: u64,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl Loader {
+    /// Opens every entry's dataset and starts the workers at batch `start_step` (resume).
+    pub fn new(
+        entries: &[DataEntry],
+        cfg: LoaderConfig,
+        normalizer: Option<Normalizer>,
+        start_step: u64,
+    ) -> Result<Self> {
+        if entries.is_empty() || cfg.batch_size == 0 || cfg.world_size == 0 || cfg.rank >= cfg.world_size {
+            return Err(DataError::Invalid {
+                what: "loader".into(),
+                message: format!(
+                    "needs entries, batch_size > 0 and rank < world_size (got {} entries, batch {}, rank {}/{})",
+                    entries.len(),
+                    cfg.batch_size,
+                    cfg.rank,
+                    cfg.world_size
+                ),
+            });
+        }
+        let mut opened = Vec::new();
+        for entry in entries {
+            let source = open_entry(entry)?;
+            let mut cum = Vec::with_capacity(source.len());
+            let mut acc = 0u64;
+            for i in 0..source.len() {
+                // An unreadable size counts as empty: the episode is never drawn (and reading
+                // it would fail anyway).
+                let frames = source.episode_len_hint(i).unwrap_or(0);
+                let steps = if frames == 0 {
+                    0
+                } else {
+                    ((frames - 1) as f64 / source.fps() * cfg.action_hz).floor() as u64 + 1
+                };
+                acc += steps;
+                cum.push(acc);
+            }
+            opened.push(Entry {
+                source,
+                entry: entry.clone(),
+                cum_steps: cum,
+            });
+        }
+        let weights = entries.iter().map(|e| e.weight.max(0.0)).collect();
+        let shared = Arc::new(Shared {
+            entries: opened,
+            weights,
+            cfg: cfg.clone(),
+            normalizer,
+            cache: Mutex::default(),
+            bad: Mutex::default(),
+            skipped: Mutex::default(),
+        });
+        let workers_n = cfg.workers.max(1);
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let mut queues = Vec::new();
+        let mut workers = Vec::new();
+        for w in 0..workers_n {
+            let (tx, rx): (SyncSender<Result<Batch>>, _) = sync_channel(cfg.prefetch.max(1));
+            let sh = shared.clone();
+            let stop = stop.clone();
+            let handle = std::thread::Builder::new()
+                .name(format!("bridgevla-loader-{w}"))
+                .spawn(move || {
+                    let mut step = start_step + w as u64;
+                    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                        if tx.send(sh.batch(step)).is_err() {
+                            break;
+                        }
+                        step += workers_n as u64;
+                    }
+                })
+                .map_err(|e| DataError::Invalid {
+                    what: "loader".into(),
+                    message: format!("spawning a worker: {e}"),
+                })?;
+            queues.push(rx);
+            workers.push(handle);
+        }
+        Ok(Loader {
+            shared,
+            queues,
+            workers,
+            next: start_step,
+            start: start_step,
+            stop,
+        })
+    }
+
+    /// The next batch, in step order.
+    pub fn next_batch(&mut self) -> Result<Batch> {
+        let w = ((self.next - self.start) % self.queues.len() as u64) as usize;
+        self.next += 1;
+        self.queues[w].recv().map_err(|_| DataError::Invalid {
+            what: "loader".into(),
+            message: "a worker stopped".into(),
+        })?
+    }
+
+    /// Episodes left out so far, with the error that caused it.
+    pub fn skipped(&self) -> Vec<SkippedEpisode> {
+        self.shared.skipped.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+
+    /// Total steps at `action_hz` per dataset (for reporting).
+    pub fn steps_per_dataset(&self) -> Vec<u64> {
+        self.shared
+            .entries
+            .iter()
+            .map(|e| e.cum_steps.last().copied().unwrap_or(0))
+            .collect()
+    }
+}
+
+impl Drop for Loader {
+    fn drop(&mut self) {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        // Unblock workers waiting on full queues, then join them.
+        self.queues.clear();
+        for h in self.workers.drain(..) {
+            let _ = h.join();
+        }
+    }
+}
