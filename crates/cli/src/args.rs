@@ -134,8 +134,15 @@ pub struct TrainArgs {
 
 #[derive(Debug, Args)]
 pub struct StatsArgs {
+    /// A recipe with `action_hz`, `horizon` and `[[data]]` entries (or `[[stages]]` of them).
     #[arg(long)]
     pub config: PathBuf,
+    /// Where to write the statistics.
+    #[arg(long, default_value = "norm_stats.json")]
+    pub out: PathBuf,
+    /// Chunk horizon k when the recipe names none (default 16, `sim-s`).
+    #[arg(long)]
+    pub horizon: Option<usize>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -144,6 +151,26 @@ pub enum ConvertCommand {
     Egodex(ConvertArgs),
     /// A robot LeRobot v2.1/v3.0 dataset plus a mapping file → the project's schema.
     Lerobot(ConvertArgs),
+    /// A headset / hand-tracking capture (poses as CSV or JSON lines, plus a video) → one episode.
+    Capture(CaptureArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct CaptureArgs {
+    /// Per-frame poses: `.csv` (header `timestamp,head_x..head_qw,left_x..,right_x..[,left_grip,right_grip][,left_conf,right_conf]`) or `.jsonl`.
+    pub poses: PathBuf,
+    /// The head camera's video (one frame per pose row).
+    #[arg(long)]
+    pub video: Option<PathBuf>,
+    /// The task instruction.
+    #[arg(long)]
+    pub instruction: String,
+    /// Axes of the stored head pose: `opencv`, `ros_link` or `mujoco`.
+    #[arg(long, default_value = "opencv")]
+    pub convention: String,
+    /// New dataset folder (the episode is its first; append more with further imports later).
+    #[arg(long)]
+    pub out: PathBuf,
 }
 
 #[derive(Debug, Args)]
@@ -155,14 +182,32 @@ pub struct ConvertArgs {
     /// Robot mapping file (TOML) naming the pose, gripper, camera and extrinsics columns.
     #[arg(long)]
     pub mapping: Option<PathBuf>,
+    /// How to store camera frames: `video` (mp4, copied when possible) or `png` (in parquet).
+    #[arg(long, default_value = "video", value_parser = ["video", "png"])]
+    pub images: String,
+    /// EgoDex: estimate hand closure from the fingertips and store it as the gripper.
+    #[arg(long)]
+    pub hand_closure: bool,
 }
 
 #[derive(Debug, Subcommand)]
 pub enum DatasetCommand {
     /// Episodes, frames, fps, source kind, features.
-    Info { path: PathBuf },
+    Info(DatasetInfoArgs),
     /// The action chunk of one frame, unnormalized (SPEC §8).
     Actions(DatasetActionsArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct DatasetInfoArgs {
+    /// A dataset folder or one EgoDex `.hdf5` file.
+    pub path: PathBuf,
+    /// Robot mapping file for LeRobot datasets not in the project's schema.
+    #[arg(long)]
+    pub mapping: Option<PathBuf>,
+    /// Print one JSON object as the last line.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -175,9 +220,16 @@ pub struct DatasetActionsArgs {
     pub frame: usize,
     #[arg(long)]
     pub horizon: usize,
-    /// Resample to this rate first (default: the dataset's own frames).
+    /// Resample to this rate first (default: the dataset's own frames); `--frame` and the steps
+    /// then count at this rate.
     #[arg(long)]
     pub action_hz: Option<f64>,
+    /// Robot mapping file for LeRobot datasets not in the project's schema.
+    #[arg(long)]
+    pub mapping: Option<PathBuf>,
+    /// EgoDex: estimate hand closure and report it as the gripper.
+    #[arg(long)]
+    pub hand_closure: bool,
     /// Print one JSON object as the last line.
     #[arg(long)]
     pub json: bool,
@@ -225,14 +277,29 @@ pub struct ClientArgs {
 
 #[derive(Debug, Args)]
 pub struct EvalArgs {
+    /// A policy checkpoint folder, or `expert` for the scripted experts (a check of the benchmark itself).
     #[arg(long)]
     pub checkpoint: PathBuf,
-    /// Task names (comma-separated); default: all evaluation tasks.
+    /// Task names (comma-separated), `paper` for the paper's 15 tasks, or `all`; default: the 15.
     #[arg(long, value_delimiter = ',')]
     pub tasks: Vec<String>,
-    /// Trials per task (split over the two layouts).
+    /// Trials per task (alternating between the two evaluation layouts).
     #[arg(long, default_value_t = 8)]
     pub trials: usize,
+    /// Steps of each chunk executed before replanning.
+    #[arg(long, default_value_t = 8)]
+    pub execute_steps: usize,
+    /// Where `results.json` and `results.md` go.
+    #[arg(long, default_value = "out/eval")]
+    pub out: PathBuf,
+    /// Also write a PNG strip of head views per trial into OUT/strips.
+    #[arg(long)]
+    pub strips: bool,
+    /// Also write an MP4 of the head view per trial into OUT/videos.
+    #[arg(long)]
+    pub videos: bool,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 #[derive(Debug, Subcommand)]

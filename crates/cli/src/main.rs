@@ -2,6 +2,7 @@
 //! `commands`, and the real work in the library crates; `main` only runs and reports.
 
 mod args;
+mod checkpoint_policy;
 mod commands;
 
 use std::process::ExitCode;

@@ -6,6 +6,15 @@ use anyhow::bail;
 
 use crate::args::{Cli, Command};
 
+mod bench;
+mod convert;
+mod dataset;
+mod init;
+mod serve;
+mod sim;
+mod stats;
+mod vlm;
+
 /// Runs one parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
@@ -14,17 +23,17 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             "the quickstart issue (it needs sim, training and eval)",
         ),
         Command::Study(_) => not_yet("study", "the quickstart issue"),
-        Command::Sim(_) => not_yet("sim collect", "the simulation issue"),
-        Command::Init(_) => not_yet("init", "the policy issue"),
+        Command::Sim(c) => sim::run(c),
+        Command::Init(a) => init::run(a),
         Command::Train(_) => not_yet("train", "the training issue"),
-        Command::Stats(_) => not_yet("stats", "the data-layer issue"),
-        Command::Convert(_) => not_yet("convert", "the data-layer issue"),
-        Command::Dataset(_) => not_yet("dataset", "the data-layer issue"),
-        Command::Vlm(_) => not_yet("vlm generate", "the Qwen2.5-VL issue"),
-        Command::Serve(_) => not_yet("serve", "the policy-server issue"),
+        Command::Stats(a) => stats::run(a),
+        Command::Convert(c) => convert::run(c),
+        Command::Dataset(c) => dataset::run(c),
+        Command::Vlm(c) => vlm::run(c),
+        Command::Serve(a) => serve::run(a),
         Command::Client(_) => not_yet("client", "the policy-server issue"),
-        Command::Eval(_) => not_yet("eval", "the simulation issue"),
-        Command::Bench(_) => not_yet("bench", "the model issues"),
+        Command::Eval(a) => sim::eval_cmd(a),
+        Command::Bench(c) => bench::run(c),
     }
 }
 

@@ -1,0 +1,87 @@
+//! A policy checkpoint driving the simulated benchmark: the sim's [`Policy`] trait on top of the model's
+//! batched prediction, with every view letterboxed by the data layer's function (as in training and
+//! serving) and the checkpoint's statistics undoing the normalization.
+
+use std::path::Path;
+
+use anyhow::Context;
+use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
+use bridgevla_data::image::{RgbImage, letterbox};
+use bridgevla_model::policy::{ChunkRequest, PolicyBundle};
+use bridgevla_sim::policy::{ActionChunk, EpisodeContext, Observation, Policy};
+use bridgevla_sim::render::Rgb;
+use bridgevla_sim::{Result as SimResult, SimError};
+
+pub struct CheckpointPolicy {
+    name: String,
+    bundle: PolicyBundle,
+    normalizer: Normalizer,
+    seed: u64,
+    calls: u64,
+}
+
+impl CheckpointPolicy {
+    pub fn load(dir: &Path, name: &str) -> anyhow::Result<Self> {
+        let device = bridgevla_model::default_device().context("opening the compute device")?;
+        let bundle =
+            PolicyBundle::load(dir, &device).with_context(|| format!("loading {}", dir.display()))?;
+        let stats_path = dir.join("norm_stats.json");
+        let stats = if stats_path.exists() {
+            NormStatsFile::load(&stats_path).with_context(|| format!("loading {}", stats_path.display()))?
+        } else {
+            NormStatsFile::default()
+        };
+        Ok(CheckpointPolicy {
+            name: name.to_string(),
+            bundle,
+            normalizer: Normalizer::new(stats, NormMode::Quantile),
+            seed: 0,
+            calls: 0,
+        })
+    }
+
+    fn square(&self, img: &Rgb) -> Vec<u8> {
+        let s = self.bundle.policy.cfg.image_size;
+        match RgbImage::new(img.width as usize, img.height as usize, img.pixels.clone()) {
+            Some(rgb) if rgb.width > 0 && rgb.height > 0 => letterbox(&rgb, s).data,
+            _ => vec![0; s * s * 3],
+        }
+    }
+}
+
+impl Policy for CheckpointPolicy {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn reset(&mut self, ctx: &EpisodeContext<'_>) -> SimResult<()> {
+        self.seed = ctx.seed;
+        self.calls = 0;
+        Ok(())
+    }
+
+    fn act(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
+        let views: Vec<Vec<u8>> = obs.images.iter().map(|i| self.square(i)).collect();
+        let req = ChunkRequest {
+            views: [&views[0], &views[1], &views[2]],
+            prompt: obs.instruction,
+        };
+        self.calls += 1;
+        let seed = self.seed.wrapping_mul(1_000_003).wrapping_add(self.calls);
+        let chunk = self
+            .bundle
+            .policy
+            .predict(&[req], &self.normalizer, seed, false)
+            .map_err(|e| SimError::Policy {
+                message: e.to_string(),
+            })?
+            .pop()
+            .ok_or_else(|| SimError::Policy {
+                message: "the policy returned no chunk".into(),
+            })?;
+        Ok(ActionChunk {
+            eef6d: chunk.eef6d,
+            gripper: chunk.gripper,
+        })
+    }
+}

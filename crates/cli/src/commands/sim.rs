@@ -1,0 +1,72 @@
+//! `bridgevla sim collect` and `bridgevla eval`: scripted demonstrations into datasets, and closed-loop
+//! evaluation in the simulated benchmark.
+
+use std::process::ExitCode;
+
+use anyhow::Context;
+use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE, collect};
+use bridgevla_sim::eval::{EvalConfig, evaluate};
+use bridgevla_sim::policy::{ExpertPolicy, Policy};
+use bridgevla_sim::scene::Embodiment as SimEmbodiment;
+use bridgevla_sim::tasks::TaskKind;
+
+use crate::args::{CollectArgs, Embodiment, EvalArgs, SimCommand};
+use crate::checkpoint_policy::CheckpointPolicy;
+
+pub fn run(cmd: SimCommand) -> anyhow::Result<ExitCode> {
+    match cmd {
+        SimCommand::Collect(a) => collect_cmd(a),
+    }
+}
+
+fn collect_cmd(a: CollectArgs) -> anyhow::Result<ExitCode> {
+    let tasks = TaskKind::parse_list(&a.tasks.join(",")).context("--tasks")?;
+    let embodiment = match a.embodiment {
+        Embodiment::Robot => SimEmbodiment::Robot,
+        Embodiment::HumanLab => SimEmbodiment::HumanLab,
+        Embodiment::HumanWild => SimEmbodiment::HumanWild,
+    };
+    let cfg = CollectConfig {
+        embodiment,
+        tasks,
+        episodes: a.episodes,
+        seed: a.seed,
+        out: a.out.clone(),
+        image_size: SIM_S_SIZE,
+    };
+    let summary = collect(&cfg).with_context(|| format!("collecting into {}", a.out.display()))?;
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
+    let tasks = if a.tasks.is_empty() {
+        TaskKind::PAPER.to_vec()
+    } else {
+        TaskKind::parse_list(&a.tasks.join(",")).context("--tasks")?
+    };
+    let cfg = EvalConfig {
+        tasks,
+        trials: a.trials,
+        execute_steps: a.execute_steps,
+        strips: a.strips.then(|| a.out.join("strips")),
+        videos: a.videos.then(|| a.out.join("videos")),
+        seed: a.seed,
+        ..EvalConfig::default()
+    };
+    let (mut policy, name): (Box<dyn Policy>, String) = if a.checkpoint.as_os_str() == "expert" {
+        (Box::new(ExpertPolicy::new(16)), "expert".into())
+    } else {
+        let name = a
+            .checkpoint
+            .file_name()
+            .map_or("policy".into(), |n| n.to_string_lossy().into_owned());
+        (Box::new(CheckpointPolicy::load(&a.checkpoint, &name)?), name)
+    };
+    let report = evaluate(&cfg, policy.as_mut()).context("evaluating")?;
+    report
+        .write(&a.out, &name, &name)
+        .with_context(|| format!("writing {}", a.out.display()))?;
+    println!("{}", report.to_markdown());
+    Ok(ExitCode::SUCCESS)
+}
