@@ -39,9 +39,14 @@ struct Fixture {
 }
 
 fn fixture(attention: SuffixAttention) -> Fixture {
+    fixture_in(attention, DType::F32)
+}
+
+/// The equivalence tests run in f64, so that they check the algebra rather than f32 summation order.
+fn fixture_in(attention: SuffixAttention, dtype: DType) -> Fixture {
     let dev = Device::Cpu;
     let varmap = VarMap::new();
-    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &dev);
+    let vb = VarBuilder::from_varmap(&varmap, dtype, &dev);
     let cfg = text_config();
     let llm = TextModel::new(vb.pp("model"), vb.clone(), &cfg).unwrap();
     let mrope = MRope::new(&cfg);
@@ -123,6 +128,10 @@ fn bits(t: &Tensor) -> Vec<u32> {
         .collect()
 }
 
+fn f64s(t: Tensor) -> Tensor {
+    t.to_dtype(DType::F64).unwrap()
+}
+
 fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
     (a - b)
         .unwrap()
@@ -131,6 +140,8 @@ fn max_diff(a: &Tensor, b: &Tensor) -> f32 {
         .flatten_all()
         .unwrap()
         .max(0)
+        .unwrap()
+        .to_dtype(DType::F32)
         .unwrap()
         .to_scalar::<f32>()
         .unwrap()
@@ -241,13 +252,13 @@ fn joint_velocity(
 fn cached_mot_pass_equals_the_joint_pass() {
     use Component::*;
     for attention in [SuffixAttention::BlockCausal, SuffixAttention::Bidirectional] {
-        let f = fixture(attention);
-        let embeds = randn(&[3, P, 64], 4);
+        let f = fixture_in(attention, DType::F64);
+        let embeds = f64s(randn(&[3, P, 64], 4));
         let valid = vec![vec![true; P], vec![true, true, true, false, false], vec![true; P]];
         let ctx = prefix_context(&f, &embeds, valid.clone());
         let present = vec![ComponentSet::ALL, set(&[Eef6d, Gripper]), set(&[Wrist3d])];
-        let tau = Tensor::new(&[0.1f32, 0.5, 0.9], &Device::Cpu).unwrap();
-        let x = inputs(3, 20);
+        let tau = Tensor::new(&[0.1f64, 0.5, 0.9], &Device::Cpu).unwrap();
+        let x = inputs(3, 20).map(f64s);
         let cached = f.suffix.velocity(&ctx, &x, &tau, &present).unwrap();
         let joint = joint_velocity(&f, &embeds, &valid, &x, &tau, &present);
         for c in 0..3 {
@@ -260,18 +271,18 @@ fn cached_mot_pass_equals_the_joint_pass() {
 #[test]
 fn cached_sampling_equals_recomputing_every_step() {
     use Component::*;
-    let f = fixture(SuffixAttention::BlockCausal);
-    let embeds = randn(&[2, P, 64], 7);
+    let f = fixture_in(SuffixAttention::BlockCausal, DType::F64);
+    let embeds = f64s(randn(&[2, P, 64], 7));
     let valid = vec![vec![true; P]; 2];
     let ctx = prefix_context(&f, &embeds, valid.clone());
     let targets = set(&[Eef6d, Gripper]);
-    let noise = inputs(2, 30);
+    let noise = inputs(2, 30).map(f64s);
     let got = f.suffix.sample(&ctx, &noise, targets, 5).unwrap();
     // Reference: Euler steps with the whole sequence recomputed each time.
     let present = vec![targets; 2];
     let mut x = [(&noise[0] * 0.0).unwrap(), noise[1].clone(), noise[2].clone()];
     for s in 0..5 {
-        let tau = Tensor::full(1.0f32 - 0.2 * s as f32, 2, &Device::Cpu).unwrap();
+        let tau = Tensor::full(1.0f64 - 0.2 * s as f64, 2, &Device::Cpu).unwrap();
         let v = joint_velocity(&f, &embeds, &valid, &x, &tau, &present);
         x[1] = (&x[1] + (&v[1] * -0.2).unwrap()).unwrap();
         x[2] = (&x[2] + (&v[2] * -0.2).unwrap()).unwrap();
@@ -285,6 +296,8 @@ fn cached_sampling_equals_recomputing_every_step() {
             .abs()
             .unwrap()
             .sum_all()
+            .unwrap()
+            .to_dtype(DType::F32)
             .unwrap()
             .to_scalar::<f32>()
             .unwrap(),

@@ -88,9 +88,18 @@ fn views_and_prompt_become_a_chunk_and_padding_changes_nothing() {
 }
 
 #[test]
-fn every_trainable_tensor_of_tiny_gets_a_gradient() {
-    let (varmap, policy) = tiny();
-    let (a, blank) = (view(3), vec![0u8; 56 * 56 * 3]);
+fn every_trainable_tensor_of_tiny_and_sim_s_gets_a_gradient() {
+    for preset in ["tiny", "sim-s"] {
+        gradient_coverage(preset);
+    }
+}
+
+fn gradient_coverage(preset: &str) {
+    let bridgevla_model::policy::PolicyBundle { policy, varmap, .. } =
+        bridgevla_model::policy::PolicyBundle::init(preset, None, &Device::Cpu).unwrap();
+    let s = policy.cfg.image_size;
+    let a: Vec<u8> = (0..s * s * 3).map(|i| ((i * 7 + 93) % 251) as u8).collect();
+    let blank = vec![0u8; s * s * 3];
     let p0 = policy
         .prefix(&[&a, &a, &a], "hang the left mug on the mug holder")
         .unwrap();
@@ -137,8 +146,8 @@ fn every_trainable_tensor_of_tiny_gets_a_gradient() {
         })
         .map(|(n, _)| n)
         .collect();
-    assert!(vars.len() > 50, "{} tensors", vars.len());
-    assert!(missing.is_empty(), "no gradient reached {missing:?}");
+    assert!(vars.len() > 50, "{preset}: {} tensors", vars.len());
+    assert!(missing.is_empty(), "{preset}: no gradient reached {missing:?}");
 }
 
 #[test]

@@ -137,13 +137,13 @@ impl SuffixModel {
         let t = tau.reshape((tau.dim(0)?, 1, 1))?;
         let masks: Vec<Tensor> = Component::ALL
             .iter()
-            .map(|&c| entry_mask(c, targets, is_pad, device))
+            .map(|&c| entry_mask(c, targets, is_pad, tau.dtype(), device))
             .collect::<Result<_>>()?;
         let mut x_t = Vec::with_capacity(3);
         let mut u = Vec::with_capacity(3);
         for i in 0..3 {
             // Absent blocks are fed zeros.
-            let present = block_mask(Component::ALL[i], targets, device)?;
+            let present = block_mask(Component::ALL[i], targets, tau.dtype(), device)?;
             let x = (t.broadcast_mul(&noise[i])? + (1.0 - &t)?.broadcast_mul(&actions[i])?)?;
             x_t.push(x.broadcast_mul(&present)?);
             u.push((&noise[i] - &actions[i])?);
@@ -161,8 +161,8 @@ impl SuffixModel {
             let err = ((&v[i] - &u[i])?.sqr()? * &masks[i])?.sum((1, 2))?; // (b)
             let n = masks[i].sum((1, 2))?;
             per_component[i] = (
-                err.sum_all()?.to_scalar::<f32>()? as f64,
-                n.sum_all()?.to_scalar::<f32>()? as f64,
+                err.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?,
+                n.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?,
             );
             sq_sum = Some(match sq_sum {
                 Some(s) => (s + err)?,
@@ -197,14 +197,14 @@ impl SuffixModel {
         let present = vec![targets; b];
         let keep: Vec<Tensor> = Component::ALL
             .iter()
-            .map(|&c| block_mask(c, &present, device))
+            .map(|&c| block_mask(c, &present, noise[0].dtype(), device))
             .collect::<Result<_>>()?;
         let mut x: Vec<Tensor> = (0..3)
             .map(|i| noise[i].broadcast_mul(&keep[i]))
             .collect::<Result<_>>()?;
         let dt = -1.0 / steps as f64;
         for s in 0..steps {
-            let tau = Tensor::full((1.0 + dt * s as f64) as f32, b, device)?;
+            let tau = Tensor::full(1.0 + dt * s as f64, b, device)?.to_dtype(noise[0].dtype())?;
             let v = self.velocity(ctx, &[x[0].clone(), x[1].clone(), x[2].clone()], &tau, &present)?;
             for i in 0..3 {
                 x[i] = (&x[i] + (v[i].broadcast_mul(&keep[i])? * dt)?)?;
@@ -215,10 +215,15 @@ impl SuffixModel {
 }
 
 /// `(b, 1, 1)` of 1 where the component's block is present in draw j.
-fn block_mask(c: Component, present: &[ComponentSet], device: &candle_core::Device) -> Result<Tensor> {
+fn block_mask(
+    c: Component,
+    present: &[ComponentSet],
+    dtype: DType,
+    device: &candle_core::Device,
+) -> Result<Tensor> {
     let v: Vec<f32> = present
         .iter()
         .map(|s| if s.contains(c) { 1.0 } else { 0.0 })
         .collect();
-    Tensor::from_vec(v, (present.len(), 1, 1), device)?.to_dtype(DType::F32)
+    Tensor::from_vec(v, (present.len(), 1, 1), device)?.to_dtype(dtype)
 }

@@ -190,11 +190,12 @@ pub fn suffix_rope(mrope: &MRope, next_position: &[u32], k: usize, device: &Devi
         .map_err(|e| candle_core::Error::Msg(e.to_string()))
 }
 
-/// `(b, k, d_c)` mask of the loss entries of one component: block present in the draw and step not padded.
+/// `(b, k, d_c)` mask (in `dtype`) of the loss entries of one component: block present in the draw and step not padded.
 pub fn entry_mask(
     c: Component,
     targets: &[ComponentSet],
     is_pad: &[Vec<bool>],
+    dtype: DType,
     device: &Device,
 ) -> Result<Tensor> {
     let (b, k, d) = (targets.len(), is_pad.first().map_or(0, Vec::len), c.dim());
@@ -205,5 +206,5 @@ pub fn entry_mask(
             m.extend(std::iter::repeat_n(if on { 1f32 } else { 0.0 }, d));
         }
     }
-    Tensor::from_vec(m, (b, k, d), device)?.to_dtype(DType::F32)
+    Tensor::from_vec(m, (b, k, d), device)?.to_dtype(dtype)
 }
