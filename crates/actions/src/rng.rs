@@ -64,6 +64,16 @@ impl CounterRng {
         }
     }
 
+    /// A stream that starts from a raw state (for generators that derive their own states).
+    pub fn from_state(state: u64) -> Self {
+        CounterRng { state }
+    }
+
+    /// The raw state: the seed state advanced once per draw.
+    pub fn state(&self) -> u64 {
+        self.state
+    }
+
     pub fn next_u64(&mut self) -> u64 {
         self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = self.state;

@@ -15,7 +15,7 @@ fn tiny() -> (VarMap, BridgePolicy) {
     let varmap = VarMap::new();
     let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
     let vlm = Qwen25VlConfig::tiny();
-    let chat = small_chat_tokenizer(vlm.text.vocab_size).unwrap();
+    let chat = small_chat_tokenizer(&vlm).unwrap();
     let cfg = PolicyConfig::preset("tiny").unwrap();
     let policy = BridgePolicy::new(vb, &vlm, NameLayout::Flat, cfg, chat, ImageProcessor::default()).unwrap();
     (varmap, policy)

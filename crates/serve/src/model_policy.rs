@@ -80,6 +80,16 @@ impl Policy for ModelPolicy {
     }
 
     fn infer_batch(&mut self, batch: &[Observation]) -> Vec<Result<PolicyOutput, String>> {
+        // Real-time chunking needs inpainting inside the sampler, which is not there yet: refuse rather than
+        // silently ignore what the robot sent.
+        if batch.iter().any(|o| o.prev_actions.is_some()) {
+            return batch
+                .iter()
+                .map(|_| {
+                    Err("prev_actions (real-time chunking) is not supported by this server yet".to_string())
+                })
+                .collect();
+        }
         let views: Vec<[Vec<u8>; 3]> = batch
             .iter()
             .map(|o| {

@@ -1,4 +1,4 @@
-//! A small counter-free deterministic generator (SplitMix64) for layouts, noise and jitter, so that a seed
+//! A deterministic generator (the actions crate's SplitMix64) for layouts, noise and jitter, so that a seed
 //! fully determines an episode on every platform without pulling in `rand`.
 //!
 //! ```
@@ -10,35 +10,30 @@
 //! assert!((-1.0..1.0).contains(&u));
 //! ```
 
-/// SplitMix64 (Steele, Lea, Flood 2014): 64-bit state, full period, good enough for simulation jitter.
+use bridgevla_actions::rng::CounterRng;
+
+/// SplitMix64 (the actions crate's [`CounterRng`]) with the helpers scene generation wants; the seed
+/// and fork states are this crate's, so layouts stay what they were.
 #[derive(Debug, Clone)]
-pub struct SimRng {
-    state: u64,
-}
+pub struct SimRng(CounterRng);
 
 impl SimRng {
     pub fn new(seed: u64) -> Self {
-        Self {
-            state: seed ^ 0x5DEE_CE66_D1CE_4E5B,
-        }
+        Self(CounterRng::from_state(seed ^ 0x5DEE_CE66_D1CE_4E5B))
     }
 
     /// An independent stream for a sub-purpose (layout, noise, policy), so adding draws to one purpose
     /// never shifts the others.
     pub fn fork(&self, salt: u64) -> Self {
-        let mut r = Self {
-            state: self.state ^ salt.wrapping_mul(0x9E37_79B9_7F4A_7C15),
-        };
+        let mut r = Self(CounterRng::from_state(
+            self.0.state() ^ salt.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        ));
         r.next_u64();
         r
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// Uniform in [0, 1) with 53 random bits.

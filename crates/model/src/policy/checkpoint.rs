@@ -127,7 +127,7 @@ impl PolicyBundle {
         })?;
         let Some(folder) = vlm_folder else {
             let vlm = Qwen25VlConfig::preset(preset).unwrap_or_else(Qwen25VlConfig::tiny);
-            let chat = small_chat_tokenizer(vlm.text.vocab_size)?;
+            let chat = small_chat_tokenizer(&vlm)?;
             return Self::build(
                 cfg,
                 vlm,
