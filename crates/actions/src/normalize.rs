@@ -125,6 +125,16 @@ impl NormStatsFile {
         Self::from_json(&text).map_err(|e| err(e.to_string()))
     }
 
+    /// `dir/norm_stats.json` when a checkpoint has one, else no statistics (actions pass through).
+    pub fn load_from_dir(dir: &Path) -> Result<Self> {
+        let path = dir.join("norm_stats.json");
+        if path.exists() {
+            Self::load(&path)
+        } else {
+            Ok(Self::default())
+        }
+    }
+
     /// Writes atomically (temporary file, then rename) so a crash never leaves half a file.
     pub fn save(&self, path: &Path) -> Result<()> {
         let err = |message: String| ActionError::StatsFile {

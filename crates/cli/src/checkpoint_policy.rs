@@ -7,14 +7,14 @@ use std::path::Path;
 use anyhow::Context;
 use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
 use bridgevla_data::image::{RgbImage, letterbox};
-use bridgevla_model::policy::{ChunkRequest, PolicyBundle};
+use bridgevla_model::policy::{BridgePolicy, ChunkRequest, inference_policy};
 use bridgevla_sim::policy::{ActionChunk, EpisodeContext, Observation, Policy};
 use bridgevla_sim::render::Rgb;
 use bridgevla_sim::{Result as SimResult, SimError};
 
 pub struct CheckpointPolicy {
     name: String,
-    bundle: PolicyBundle,
+    policy: BridgePolicy,
     normalizer: Normalizer,
     seed: u64,
     calls: u64,
@@ -23,17 +23,11 @@ pub struct CheckpointPolicy {
 impl CheckpointPolicy {
     pub fn load(dir: &Path, name: &str) -> anyhow::Result<Self> {
         let device = bridgevla_model::default_device().context("opening the compute device")?;
-        let bundle =
-            PolicyBundle::load(dir, &device).with_context(|| format!("loading {}", dir.display()))?;
-        let stats_path = dir.join("norm_stats.json");
-        let stats = if stats_path.exists() {
-            NormStatsFile::load(&stats_path).with_context(|| format!("loading {}", stats_path.display()))?
-        } else {
-            NormStatsFile::default()
-        };
+        let policy = inference_policy(dir, &device).with_context(|| format!("loading {}", dir.display()))?;
+        let stats = NormStatsFile::load_from_dir(dir).context("loading norm_stats.json")?;
         Ok(CheckpointPolicy {
             name: name.to_string(),
-            bundle,
+            policy,
             normalizer: Normalizer::new(stats, NormMode::Quantile),
             seed: 0,
             calls: 0,
@@ -41,7 +35,7 @@ impl CheckpointPolicy {
     }
 
     fn square(&self, img: &Rgb) -> Vec<u8> {
-        let s = self.bundle.policy.cfg.image_size;
+        let s = self.policy.cfg.image_size;
         match RgbImage::new(img.width as usize, img.height as usize, img.pixels.clone()) {
             Some(rgb) if rgb.width > 0 && rgb.height > 0 => letterbox(&rgb, s).data,
             _ => vec![0; s * s * 3],
@@ -69,7 +63,6 @@ impl Policy for CheckpointPolicy {
         self.calls += 1;
         let seed = self.seed.wrapping_mul(1_000_003).wrapping_add(self.calls);
         let chunk = self
-            .bundle
             .policy
             .predict(&[req], &self.normalizer, seed, false)
             .map_err(|e| SimError::Policy {

@@ -264,3 +264,35 @@ fn predictions_are_unnormalized_and_asking_for_wrist3d_changes_nothing() {
     let other = policy.predict(&reqs, &identity, 8, false).unwrap();
     assert_ne!(other[0].eef6d, plain[0].eef6d);
 }
+
+#[test]
+fn a_memory_mapped_inference_policy_predicts_what_the_trainable_one_does() {
+    use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
+    use bridgevla_model::policy::{ChunkRequest, PolicyBundle, inference_policy};
+    let dev = Device::Cpu;
+    let dir = std::env::temp_dir().join(format!("bridgevla-policy-infer-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bundle = PolicyBundle::init("tiny", None, &dev).unwrap();
+    bundle.save(&dir, None).unwrap();
+    let frozen = inference_policy(&dir, &dev).unwrap();
+    let (a, blank) = (view(9), vec![0u8; 56 * 56 * 3]);
+    let req = [ChunkRequest {
+        views: [&a, &blank, &blank],
+        prompt: "unplug the charger",
+    }];
+    let n = Normalizer::new(NormStatsFile::default(), NormMode::Quantile);
+    // The trainable policy runs the composite layers, the frozen one candle's fused kernels.
+    let x = bundle.policy.predict(&req, &n, 3, true).unwrap();
+    let y = frozen.predict(&req, &n, 3, true).unwrap();
+    let diff = |p: &[f64], q: &[f64]| p.iter().zip(q).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    assert!(
+        diff(&x[0].eef6d, &y[0].eef6d) < 1e-4,
+        "{}",
+        diff(&x[0].eef6d, &y[0].eef6d)
+    );
+    assert!(diff(x[0].wrist3d.as_ref().unwrap(), y[0].wrist3d.as_ref().unwrap()) < 1e-4);
+    std::fs::remove_file(dir.join("model.safetensors")).unwrap();
+    let err = inference_policy(&dir, &dev).err().expect("no weights");
+    assert!(err.to_string().contains("model.safetensors"), "{err}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
 use bridgevla_data::image::{RgbImage, letterbox};
-use bridgevla_model::policy::{ChunkRequest, PolicyBundle};
+use bridgevla_model::policy::{BridgePolicy, ChunkRequest, inference_policy};
 use rmpv::Value;
 
 use crate::protocol::{
@@ -16,31 +16,26 @@ use crate::server::Policy;
 
 /// A loaded checkpoint and its statistics.
 pub struct ModelPolicy {
-    bundle: PolicyBundle,
+    policy: BridgePolicy,
     normalizer: Normalizer,
     /// Each batch draws new noise; the counter makes a server run reproducible from its start.
     batches: u64,
 }
 
 impl ModelPolicy {
-    /// Loads `dir` (see `PolicyBundle::load`); without `norm_stats.json` actions pass through unnormalized.
+    /// Loads `dir` (memory-mapped, untracked weights); without `norm_stats.json` actions pass through unnormalized.
     pub fn load(dir: &Path, device: &candle_core::Device) -> Result<Self, String> {
-        let bundle = PolicyBundle::load(dir, device).map_err(|e| format!("{}: {e}", dir.display()))?;
-        let stats_path = dir.join("norm_stats.json");
-        let stats = if stats_path.exists() {
-            NormStatsFile::load(&stats_path).map_err(|e| e.to_string())?
-        } else {
-            NormStatsFile::default()
-        };
+        let policy = inference_policy(dir, device).map_err(|e| format!("{}: {e}", dir.display()))?;
+        let stats = NormStatsFile::load_from_dir(dir).map_err(|e| e.to_string())?;
         Ok(ModelPolicy {
-            bundle,
+            policy,
             normalizer: Normalizer::new(stats, NormMode::Quantile),
             batches: 0,
         })
     }
 
     fn square(&self, img: Option<&ImageU8>) -> Vec<u8> {
-        let s = self.bundle.policy.cfg.image_size;
+        let s = self.policy.cfg.image_size;
         match img.and_then(|i| RgbImage::new(i.width, i.height, i.data.clone())) {
             Some(rgb) => letterbox(&rgb, s).data,
             None => vec![0; s * s * 3],
@@ -50,7 +45,7 @@ impl ModelPolicy {
 
 impl Policy for ModelPolicy {
     fn metadata(&self) -> Value {
-        let c = &self.bundle.policy.cfg;
+        let c = &self.policy.cfg;
         let s = |v: &str| Value::from(v);
         Value::Map(vec![
             (s("model"), s("bridgevla")),
@@ -111,7 +106,6 @@ impl Policy for ModelPolicy {
         let with_wrist3d = batch.iter().any(|o| o.return_wrist3d);
         self.batches += 1;
         match self
-            .bundle
             .policy
             .predict(&requests, &self.normalizer, self.batches << 20, with_wrist3d)
         {

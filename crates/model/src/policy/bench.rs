@@ -8,7 +8,7 @@ use bridgevla_actions::{Component, ComponentSet};
 use candle_core::Device;
 use serde::Serialize;
 
-use super::checkpoint::PolicyBundle;
+use super::checkpoint::random_inference_policy;
 use crate::error::Result;
 
 #[derive(Debug, Clone, Serialize)]
@@ -26,8 +26,8 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 pub fn bench_chunk(preset: &str, iters: usize, device: &Device) -> Result<ChunkBench> {
-    let bundle = PolicyBundle::init(preset, None, device)?;
-    let p = &bundle.policy;
+    let policy = random_inference_policy(preset, device)?;
+    let p = &policy;
     let s = p.cfg.image_size;
     let views: Vec<Vec<u8>> = (0..3)
         .map(|v| (0..s * s * 3).map(|i| ((i * 13 + v * 71) % 256) as u8).collect())

@@ -22,6 +22,64 @@ use crate::qwen2_5_vl::loader::weight_files;
 use crate::qwen2_5_vl::model::NameLayout;
 use crate::qwen2_5_vl::processor::ImageProcessor;
 
+/// A policy whose weights are plain tensors (memory-mapped from a checkpoint, or random for benchmarks):
+/// no variables, no gradient bookkeeping, and the layers' fused kernels.
+pub fn inference_policy(dir: &Path, device: &Device) -> Result<BridgePolicy> {
+    let (cfg, vlm, chat, processor) = read_folder(dir)?;
+    let weights = dir.join("model.safetensors");
+    // SAFETY: a read-only map of the checkpoint's own file.
+    let vb = unsafe { VarBuilder::from_mmaped_safetensors(&[&weights], DType::F32, device)? };
+    BridgePolicy::new(vb, &vlm, NameLayout::Flat, cfg, chat, processor).map_err(|e| match e {
+        candle_core::Error::CannotFindTensor { path } => ModelError::MissingWeight {
+            name: path,
+            folder: dir.to_path_buf(),
+        },
+        e => e.into(),
+    })
+}
+
+/// A random policy of a preset with untracked weights (for `bench chunk`).
+pub fn random_inference_policy(preset: &str, device: &Device) -> Result<BridgePolicy> {
+    let cfg = preset_config(preset)?;
+    let vlm = Qwen25VlConfig::preset(preset).unwrap_or_else(Qwen25VlConfig::tiny);
+    let chat = small_chat_tokenizer(&vlm)?;
+    let vb = VarBuilder::from_backend(
+        Box::new(crate::qwen2_5_vl::bench::RandomBackend),
+        DType::F32,
+        device.clone(),
+    );
+    Ok(BridgePolicy::new(
+        vb,
+        &vlm,
+        NameLayout::Flat,
+        cfg,
+        chat,
+        ImageProcessor::default(),
+    )?)
+}
+
+fn preset_config(preset: &str) -> Result<PolicyConfig> {
+    PolicyConfig::preset(preset).ok_or_else(|| ModelError::InvalidConfig {
+        path: "--preset".into(),
+        field: "preset".into(),
+        reason: format!("unknown preset {preset:?} (expected tiny, sim-s or bridge-4b)"),
+    })
+}
+
+/// The configs, tokenizer and image processor of a checkpoint folder.
+fn read_folder(dir: &Path) -> Result<(PolicyConfig, Qwen25VlConfig, ChatTokenizer, ImageProcessor)> {
+    let cfg_path = dir.join("policy.json");
+    let text = std::fs::read_to_string(&cfg_path).map_err(|e| io(&cfg_path, e))?;
+    let cfg: PolicyConfig = serde_json::from_str(&text).map_err(|error| ModelError::Json {
+        path: cfg_path,
+        error,
+    })?;
+    let vlm = Qwen25VlConfig::from_file(&dir.join("config.json"))?;
+    let chat = ChatTokenizer::from_folder(dir)?;
+    let processor = ImageProcessor::from_file(&dir.join("preprocessor_config.json"))?;
+    Ok((cfg, vlm, chat, processor))
+}
+
 /// A policy with its trainable variables and what a checkpoint folder needs to rebuild it.
 pub struct PolicyBundle {
     pub policy: BridgePolicy,
@@ -120,11 +178,7 @@ impl PolicyBundle {
     /// A fresh policy of a preset: random weights, or the VLM's weights, tokenizer, template and image
     /// processor from a Hugging Face Qwen2.5-VL folder (the expert stays random).
     pub fn init(preset: &str, vlm_folder: Option<&Path>, device: &Device) -> Result<Self> {
-        let cfg = PolicyConfig::preset(preset).ok_or_else(|| ModelError::InvalidConfig {
-            path: "--preset".into(),
-            field: "preset".into(),
-            reason: format!("unknown preset {preset:?} (expected tiny, sim-s or bridge-4b)"),
-        })?;
+        let cfg = preset_config(preset)?;
         let Some(folder) = vlm_folder else {
             let vlm = Qwen25VlConfig::preset(preset).unwrap_or_else(Qwen25VlConfig::tiny);
             let chat = small_chat_tokenizer(&vlm)?;
@@ -238,16 +292,8 @@ impl PolicyBundle {
 
     /// Rebuilds a policy from a checkpoint folder; every tensor must be present with its shape.
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
-        let cfg_path = dir.join("policy.json");
-        let text = std::fs::read_to_string(&cfg_path).map_err(|e| io(&cfg_path, e))?;
-        let cfg: PolicyConfig = serde_json::from_str(&text).map_err(|error| ModelError::Json {
-            path: cfg_path,
-            error,
-        })?;
-        let vlm = Qwen25VlConfig::from_file(&dir.join("config.json"))?;
-        let chat = ChatTokenizer::from_folder(dir)?;
+        let (cfg, vlm, chat, processor) = read_folder(dir)?;
         let (template, _) = find_template(dir)?;
-        let processor = ImageProcessor::from_file(&dir.join("preprocessor_config.json"))?;
         let bundle = Self::build(cfg, vlm, chat, template, processor, device)?;
         let weights = dir.join("model.safetensors");
         // SAFETY: as above, a read-only map of the checkpoint's own file.

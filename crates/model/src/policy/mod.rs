@@ -11,7 +11,7 @@ pub mod model;
 pub mod suffix;
 pub mod tokenizer;
 
-pub use checkpoint::PolicyBundle;
+pub use checkpoint::{PolicyBundle, inference_policy, random_inference_policy};
 pub use expert::{ActionExpert, ExpertDims, ExpertLayer};
 pub use flow::{FlowLoss, PrefixContext, SuffixModel};
 pub use infer::{ChunkRequest, PredictedChunk};

@@ -21,7 +21,9 @@ use crate::layers::causal_mask;
 
 /// Random tensors that are *not* variables, so inference runs the fused kernels as a loaded
 /// checkpoint would.
-struct RandomBackend;
+/// Random weights drawn as the layers' init hints ask, as plain (untracked) tensors: inference-speed
+/// benchmarks without variables or gradient bookkeeping.
+pub struct RandomBackend;
 
 impl SimpleBackend for RandomBackend {
     fn get(&self, s: Shape, _: &str, h: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
