@@ -84,7 +84,9 @@ pub enum SimCommand {
     Collect(CollectArgs),
 }
 
+/// Spelled as SPEC §8 does: `robot`, `human_lab`, `human_wild`.
 #[derive(Debug, Clone, Copy, ValueEnum)]
+#[value(rename_all = "snake_case")]
 pub enum Embodiment {
     Robot,
     HumanLab,

@@ -51,7 +51,14 @@ fn stable_flags_are_documented() {
         (&["study", "--help"], &["--out", "--scale", "small", "full"]),
         (
             &["sim", "collect", "--help"],
-            &["--embodiment", "--tasks", "--episodes", "--out", "human-lab"],
+            &[
+                "--embodiment",
+                "--tasks",
+                "--episodes",
+                "--out",
+                "human_lab",
+                "human_wild",
+            ],
         ),
         (&["init", "--help"], &["--preset", "--vlm", "--out"]),
         (&["train", "--help"], &["--config", "--set", "--resume"]),
