@@ -6,7 +6,7 @@ use std::path::Path;
 
 use anyhow::Context;
 use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
-use bridgevla_data::image::{RgbImage, letterbox};
+use bridgevla_data::image::square_view;
 use bridgevla_model::policy::{BridgePolicy, ChunkRequest, inference_policy};
 use bridgevla_sim::policy::{ActionChunk, EpisodeContext, Observation, Policy};
 use bridgevla_sim::render::Rgb;
@@ -35,11 +35,12 @@ impl CheckpointPolicy {
     }
 
     fn square(&self, img: &Rgb) -> Vec<u8> {
-        let s = self.policy.cfg.image_size;
-        match RgbImage::new(img.width as usize, img.height as usize, img.pixels.clone()) {
-            Some(rgb) if rgb.width > 0 && rgb.height > 0 => letterbox(&rgb, s).data,
-            _ => vec![0; s * s * 3],
-        }
+        square_view(
+            img.width as usize,
+            img.height as usize,
+            &img.pixels,
+            self.policy.cfg.image_size,
+        )
     }
 }
 

@@ -157,6 +157,16 @@ pub fn resize_bilinear(img: &RgbImage, width: usize, height: usize) -> RgbImage 
     }
 }
 
+/// A view as the model takes it: `data` (`height × width × 3`) letterboxed to `size²`, or a black square
+/// when the view is missing or malformed (the blank wrist view of SPEC §4). Shared by the loader's callers,
+/// the server and closed-loop evaluation, so every path feeds the model the same pixels.
+pub fn square_view(width: usize, height: usize, data: &[u8], size: usize) -> Vec<u8> {
+    match RgbImage::new(width, height, data.to_vec()) {
+        Some(img) if width > 0 && height > 0 => letterbox(&img, size).data,
+        _ => vec![0; size * size * 3],
+    }
+}
+
 /// Where the scaled image sits inside the letterboxed square: offset and scaled size in pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct LetterboxGeometry {

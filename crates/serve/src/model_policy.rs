@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
-use bridgevla_data::image::{RgbImage, letterbox};
+use bridgevla_data::image::square_view;
 use bridgevla_model::policy::{BridgePolicy, ChunkRequest, inference_policy};
 use rmpv::Value;
 
@@ -36,10 +36,10 @@ impl ModelPolicy {
 
     fn square(&self, img: Option<&ImageU8>) -> Vec<u8> {
         let s = self.policy.cfg.image_size;
-        match img.and_then(|i| RgbImage::new(i.width, i.height, i.data.clone())) {
-            Some(rgb) => letterbox(&rgb, s).data,
-            None => vec![0; s * s * 3],
-        }
+        img.map_or_else(
+            || vec![0; s * s * 3],
+            |i| square_view(i.width, i.height, &i.data, s),
+        )
     }
 }
 

@@ -210,22 +210,43 @@ impl PolicyBundle {
         let files = weight_files(folder)?;
         // SAFETY: memory-mapping a file the user pointed at; it is only read.
         let st = unsafe { candle_core::safetensors::MmapedSafetensors::multi(&files)? };
-        let names: Vec<String> = st.tensors().into_iter().map(|(n, _)| n).collect();
-        let nested = names
+        let nested = st
+            .tensors()
             .iter()
-            .any(|n| n.starts_with("model.language_model.") || n.starts_with("model.visual."));
+            .any(|(n, _)| n.starts_with("model.language_model.") || n.starts_with("model.visual."));
+        // The policy's names are the hub's flat ones; a nested folder stores the same tensors elsewhere.
+        self.copy_weights(&st, folder, |name| {
+            if name.starts_with("action.") {
+                None
+            } else if nested && name.starts_with("visual.") {
+                Some(format!("model.{name}"))
+            } else if nested && name.starts_with("model.") {
+                Some(name.replacen("model.", "model.language_model.", 1))
+            } else {
+                Some(name.to_string())
+            }
+        })
+    }
+
+    /// Sets every variable from the tensor `file_name(var)` names in `st` (None: leave the variable
+    /// alone); a missing tensor or a wrong shape is an error naming it and `folder`.
+    fn copy_weights(
+        &self,
+        st: &candle_core::safetensors::MmapedSafetensors,
+        folder: &Path,
+        file_name: impl Fn(&str) -> Option<String>,
+    ) -> Result<()> {
+        let stored: std::collections::HashSet<String> = st.tensors().into_iter().map(|(n, _)| n).collect();
         let vars = self
             .varmap
             .data()
             .lock()
             .map_err(|_| candle_core::Error::Msg("VarMap lock poisoned".into()))?;
-        for (name, var) in vars.iter().filter(|(n, _)| !n.starts_with("action.")) {
-            let file_name = match (nested, name) {
-                (true, n) if n.starts_with("visual.") => format!("model.{n}"),
-                (true, n) if n.starts_with("model.") => n.replacen("model.", "model.language_model.", 1),
-                (_, n) => n.clone(),
+        for (name, var) in vars.iter() {
+            let Some(file_name) = file_name(name) else {
+                continue;
             };
-            if !names.contains(&file_name) {
+            if !stored.contains(&file_name) {
                 return Err(ModelError::MissingWeight {
                     name: file_name,
                     folder: folder.to_path_buf(),
@@ -298,32 +319,7 @@ impl PolicyBundle {
         let weights = dir.join("model.safetensors");
         // SAFETY: as above, a read-only map of the checkpoint's own file.
         let st = unsafe { candle_core::safetensors::MmapedSafetensors::new(&weights)? };
-        let stored: std::collections::HashSet<String> = st.tensors().into_iter().map(|(n, _)| n).collect();
-        {
-            let vars = bundle
-                .varmap
-                .data()
-                .lock()
-                .map_err(|_| candle_core::Error::Msg("VarMap lock poisoned".into()))?;
-            for (name, var) in vars.iter() {
-                if !stored.contains(name) {
-                    return Err(ModelError::MissingWeight {
-                        name: name.clone(),
-                        folder: dir.to_path_buf(),
-                    });
-                }
-                let t = st.load(name, device)?;
-                if t.dims() != var.dims() {
-                    return Err(ModelError::WeightShape {
-                        folder: dir.to_path_buf(),
-                        name: name.clone(),
-                        expected: var.dims().to_vec(),
-                        got: t.dims().to_vec(),
-                    });
-                }
-                var.set(&t)?;
-            }
-        }
+        bundle.copy_weights(&st, dir, |name| Some(name.to_string()))?;
         Ok(bundle)
     }
 }
