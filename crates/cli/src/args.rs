@@ -346,6 +346,9 @@ pub struct BenchTrainStepArgs {
     pub preset: String,
     #[arg(long)]
     pub batch: usize,
+    /// Draws per prefix (the paper's 4).
+    #[arg(long, default_value_t = 4)]
+    pub kv_repeat: usize,
     #[arg(long, default_value_t = 5)]
     pub iters: usize,
     #[arg(long)]

@@ -16,12 +16,22 @@
 //! - [`plots`] — PNG loss curves per component.
 //! - [`distributed`] — the `RANK`/`WORLD_SIZE` rendezvous and a TCP all-reduce for data-parallel training.
 //!
-//! The recipes, the trainer loop and distributed training build on these (training issue).
+//! - [`recipe`] — the TOML recipes of the three stages and their ablations (`base` + overrides).
+//! - [`objective`] — the flow-matching and next-token losses of one forward pass, `Σ w·loss / B_global`.
+//! - [`vl_mixture`] — vision-language samples of the co-training mixture.
+//! - [`trainer`] — the loop: accumulation, all-reduce, clipping, EMA, non-finite skips, checkpoints, logs.
+//! - [`bench`] — the training-step benchmark with its time split.
 
+pub mod bench;
 pub mod checkpoint;
 pub mod distributed;
+pub mod error;
 pub mod metrics;
+pub mod objective;
 pub mod optim;
+pub mod recipe;
+pub mod trainer;
+pub mod vl_mixture;
 /// Counter-based draws (they live with the actions so that data, model and training share them).
 pub use bridgevla_actions::rng;
 pub mod overrides;

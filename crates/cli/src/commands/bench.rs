@@ -4,10 +4,10 @@
 use std::process::ExitCode;
 
 use anyhow::{Context, anyhow};
-use bridgevla_model::policy::PolicyConfig;
 use bridgevla_model::policy::bench::bench_chunk;
-use bridgevla_model::qwen2_5_vl::bench::{bench_prefix, bench_train_step};
+use bridgevla_model::qwen2_5_vl::bench::bench_prefix;
 use bridgevla_model::qwen2_5_vl::config::Qwen25VlConfig;
+use bridgevla_train::bench::bench_train_step;
 
 use crate::args::BenchCommand;
 
@@ -31,18 +31,13 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
             serde_json::to_value(r)?
         }
         BenchCommand::Chunk(a) => serde_json::to_value(bench_chunk(&a.preset, a.iters, &device)?)?,
-        BenchCommand::TrainStep(a) => {
-            // The VLM's forward + backward at the preset's view size; the policy's full step lands with training.
-            let size = PolicyConfig::preset(&a.preset).map_or(112, |p| p.image_size);
-            serde_json::to_value(bench_train_step(
-                &vlm_preset(&a.preset)?,
-                a.batch,
-                size,
-                20,
-                a.iters,
-                &device,
-            )?)?
-        }
+        BenchCommand::TrainStep(a) => serde_json::to_value(bench_train_step(
+            &a.preset,
+            a.batch,
+            a.kv_repeat,
+            a.iters,
+            &device,
+        )?)?,
     };
     println!("{json}");
     Ok(ExitCode::SUCCESS)

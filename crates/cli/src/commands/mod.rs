@@ -13,6 +13,7 @@ mod init;
 mod serve;
 mod sim;
 mod stats;
+mod train;
 mod vlm;
 
 /// Runs one parsed command line.
@@ -25,7 +26,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Study(_) => not_yet("study", "the quickstart issue"),
         Command::Sim(c) => sim::run(c),
         Command::Init(a) => init::run(a),
-        Command::Train(_) => not_yet("train", "the training issue"),
+        Command::Train(a) => train::run(a),
         Command::Stats(a) => stats::run(a),
         Command::Convert(c) => convert::run(c),
         Command::Dataset(c) => dataset::run(c),

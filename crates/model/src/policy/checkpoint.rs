@@ -9,8 +9,10 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use candle_core::{DType, Device, Tensor};
-use candle_nn::{VarBuilder, VarMap};
+use bridgevla_actions::rng::CounterRng;
+use candle_core::{DType, Device, Shape, Tensor, Var};
+use candle_nn::var_builder::SimpleBackend;
+use candle_nn::{Init, VarBuilder, VarMap};
 use serde_json::json;
 
 use super::model::{BridgePolicy, PolicyConfig};
@@ -155,6 +157,83 @@ fn preprocessor_json(p: &ImageProcessor) -> serde_json::Value {
     })
 }
 
+/// A [`VarMap`] whose new variables are drawn from a counter RNG keyed by `(seed, name)` with the
+/// distribution each layer asks for (candle's CPU RNG cannot be seeded), so that a fresh policy is the same
+/// on every run and every rank.
+struct SeededVarMap {
+    varmap: VarMap,
+    seed: u64,
+}
+
+/// FNV-1a: a stable hash of a variable's name.
+fn name_hash(name: &str) -> u64 {
+    name.bytes().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01b3)
+    })
+}
+
+fn seeded_init(shape: &Shape, init: Init, rng: &mut CounterRng) -> Vec<f32> {
+    let n = shape.elem_count();
+    let uniform = |lo: f64, up: f64, rng: &mut CounterRng| -> Vec<f32> {
+        (0..n).map(|_| (lo + (up - lo) * rng.uniform()) as f32).collect()
+    };
+    let normal = |mean: f64, std: f64, rng: &mut CounterRng| -> Vec<f32> {
+        rng.normals(n)
+            .into_iter()
+            .map(|x| (mean + std * x as f64) as f32)
+            .collect()
+    };
+    match init {
+        Init::Const(c) => vec![c as f32; n],
+        Init::Uniform { lo, up } => uniform(lo, up, rng),
+        Init::Randn { mean, stdev } => normal(mean, stdev, rng),
+        Init::Kaiming {
+            dist,
+            fan,
+            non_linearity,
+        } => {
+            // As candle's `Init::var`: std = gain / sqrt(fan).
+            let std = non_linearity.gain() / (fan.for_shape(shape) as f64).sqrt();
+            match dist {
+                candle_nn::init::NormalOrUniform::Uniform => {
+                    let bound = 3f64.sqrt() * std;
+                    uniform(-bound, bound, rng)
+                }
+                candle_nn::init::NormalOrUniform::Normal => normal(0.0, std, rng),
+            }
+        }
+    }
+}
+
+impl SimpleBackend for SeededVarMap {
+    fn get(&self, s: Shape, name: &str, h: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+        let mut vars = self
+            .varmap
+            .data()
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("VarMap lock poisoned".into()))?;
+        if let Some(v) = vars.get(name) {
+            if v.shape() != &s {
+                candle_core::bail!("variable {name}: shape {:?}, asked for {:?}", v.shape(), s);
+            }
+            return Ok(v.as_tensor().clone());
+        }
+        let mut rng = CounterRng::from_seed(self.seed ^ name_hash(name));
+        let values = seeded_init(&s, h, &mut rng);
+        let var = Var::from_tensor(&Tensor::from_vec(values, s, dev)?.to_dtype(dtype)?)?;
+        vars.insert(name.to_string(), var.clone());
+        Ok(var.as_tensor().clone())
+    }
+
+    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
+        candle_core::bail!("variable {name} needs a shape")
+    }
+
+    fn contains_tensor(&self, name: &str) -> bool {
+        self.varmap.data().lock().is_ok_and(|v| v.contains_key(name))
+    }
+}
+
 impl PolicyBundle {
     fn build(
         cfg: PolicyConfig,
@@ -162,10 +241,15 @@ impl PolicyBundle {
         chat: ChatTokenizer,
         chat_template: String,
         processor: ImageProcessor,
+        seed: u64,
         device: &Device,
     ) -> Result<Self> {
         let varmap = VarMap::new();
-        let vb = VarBuilder::from_varmap(&varmap, DType::F32, device);
+        let backend = SeededVarMap {
+            varmap: varmap.clone(),
+            seed,
+        };
+        let vb = VarBuilder::from_backend(Box::new(backend), DType::F32, device.clone());
         let policy = BridgePolicy::new(vb, &vlm_config, NameLayout::Flat, cfg, chat, processor)?;
         Ok(PolicyBundle {
             policy,
@@ -178,6 +262,11 @@ impl PolicyBundle {
     /// A fresh policy of a preset: random weights, or the VLM's weights, tokenizer, template and image
     /// processor from a Hugging Face Qwen2.5-VL folder (the expert stays random).
     pub fn init(preset: &str, vlm_folder: Option<&Path>, device: &Device) -> Result<Self> {
+        Self::init_seeded(preset, vlm_folder, 0, device)
+    }
+
+    /// [`PolicyBundle::init`] with the random weights drawn from `seed` (the same on every run).
+    pub fn init_seeded(preset: &str, vlm_folder: Option<&Path>, seed: u64, device: &Device) -> Result<Self> {
         let cfg = preset_config(preset)?;
         let Some(folder) = vlm_folder else {
             let vlm = Qwen25VlConfig::preset(preset).unwrap_or_else(Qwen25VlConfig::tiny);
@@ -188,6 +277,7 @@ impl PolicyBundle {
                 chat,
                 SMALL_CHAT_TEMPLATE.into(),
                 ImageProcessor::default(),
+                seed,
                 device,
             );
         };
@@ -200,7 +290,7 @@ impl PolicyBundle {
         } else {
             ImageProcessor::default()
         };
-        let bundle = Self::build(cfg, vlm, chat, template, processor, device)?;
+        let bundle = Self::build(cfg, vlm, chat, template, processor, seed, device)?;
         bundle.load_vlm_weights(folder)?;
         Ok(bundle)
     }
@@ -315,7 +405,7 @@ impl PolicyBundle {
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
         let (cfg, vlm, chat, processor) = read_folder(dir)?;
         let (template, _) = find_template(dir)?;
-        let bundle = Self::build(cfg, vlm, chat, template, processor, device)?;
+        let bundle = Self::build(cfg, vlm, chat, template, processor, 0, device)?;
         let weights = dir.join("model.safetensors");
         // SAFETY: as above, a read-only map of the checkpoint's own file.
         let st = unsafe { candle_core::safetensors::MmapedSafetensors::new(&weights)? };

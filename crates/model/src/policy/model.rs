@@ -125,18 +125,64 @@ impl BridgePolicy {
     /// One sample's prefix from its views (each `image_size × image_size × 3` u8, already letterboxed) and
     /// instruction.
     pub fn prefix(&self, views: &[&[u8]], prompt: &str) -> crate::Result<Prefix> {
+        Ok(self.prompt_prefix(views, prompt, None)?.0)
+    }
+
+    /// A vision-language co-training sample (SPEC §5): the user turn holding `images` (each
+    /// `image_size² × 3`, letterboxed) and `question`, then `answer` and `<|im_end|>` as the assistant's
+    /// reply. The labels (one per prefix position, for [`BridgePolicy::next_token_loss`]) mark the reply's
+    /// tokens, so only the answer is trained.
+    pub fn vl_prefix(
+        &self,
+        images: &[&[u8]],
+        question: &str,
+        answer: &str,
+    ) -> crate::Result<(Prefix, Vec<Option<u32>>)> {
+        let mut reply = self.chat.encode(answer)?;
+        let im_end = self
+            .chat
+            .token_id("<|im_end|>")
+            .ok_or_else(|| crate::ModelError::Tokenizer {
+                path: "<chat tokenizer>".into(),
+                reason: "the vocabulary has no <|im_end|>".into(),
+            })?;
+        reply.push(im_end);
+        let (prefix, prompt_len) = self.prompt_prefix(images, question, Some(&reply))?;
+        let n = prefix.positions.len();
+        // Position i predicts token i + 1: the last prompt token predicts the reply's first token.
+        let labels = (0..n)
+            .map(|i| (i + 1 >= prompt_len && i + 1 < n).then(|| reply[i + 1 - prompt_len]))
+            .collect();
+        Ok((prefix, labels))
+    }
+
+    /// The prefix of a user turn, optionally followed by reply tokens; also the prompt's length.
+    fn prompt_prefix(
+        &self,
+        views: &[&[u8]],
+        prompt: &str,
+        reply: Option<&[u32]>,
+    ) -> crate::Result<(Prefix, usize)> {
         let s = self.cfg.image_size;
         let images = views
             .iter()
             .map(|v| self.processor.preprocess(v, s, s))
             .collect::<crate::Result<Vec<_>>>()?;
-        let (px, grids) = self.processor.batch(&images, &self.device())?;
+        // A text-only sample (a VL record without images) has no pixels at all.
+        let (px, grids) = if images.is_empty() {
+            (None, Vec::new())
+        } else {
+            let (px, grids) = self.processor.batch(&images, &self.device())?;
+            (Some(px), grids)
+        };
         let per_image: Vec<usize> = grids
             .iter()
             .map(|g| self.vlm.config().tokens_per_image(*g))
             .collect();
-        let ids = self.chat.prompt_ids(&per_image, prompt)?;
-        self.vlm.prefix(&ids, Some(&px), &grids)
+        let mut ids = self.chat.prompt_ids(&per_image, prompt)?;
+        let prompt_len = ids.len();
+        ids.extend_from_slice(reply.unwrap_or_default());
+        Ok((self.vlm.prefix(&ids, px.as_ref(), &grids)?, prompt_len))
     }
 
     /// Runs a batch of prefixes through the LLM once: their per-layer K/V for the suffix, and the final

@@ -1,0 +1,412 @@
+//! The trainer on `tiny`: the committed recipes chain I → II → III, gradient accumulation equals one large
+//! batch, a NaN in a batch is skipped and counted, binding draws follow their probabilities.
+
+use std::path::{Path, PathBuf};
+
+use bridgevla_actions::{Component, ComponentSet, SourceKind};
+use bridgevla_data::episode::{Episode, FrameSource};
+use bridgevla_data::image::{RgbImage, encode_png};
+use bridgevla_data::lerobot::{DatasetMeta, LeRobotWriter};
+use bridgevla_data::recipe::DataEntry;
+use bridgevla_data::stats::pooled_stats;
+use bridgevla_train::distributed::WorldConfig;
+use bridgevla_train::metrics::MetricsLog;
+use bridgevla_train::objective::{DrawSettings, draw_targets};
+use bridgevla_train::recipe::TrainRecipe;
+use bridgevla_train::targets::Binding;
+use bridgevla_train::trainer::{Trainer, resolve_checkpoint};
+use indicatif::ProgressBar;
+
+fn recipes() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recipes/sim")
+}
+
+fn episode(kind: SourceKind, seed: usize, n: usize) -> Episode {
+    let mut ep = Episode::new(kind, 15.0, format!("put the cup {seed} into the bowl"));
+    for i in 0..n {
+        let a = (i * (seed + 1)) as f32 * 0.05;
+        ep.push_frame(
+            [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+            [0.1 * a, 0.0, 0.5, 0.0, 0.0, (a * 0.3).sin(), (a * 0.3).cos()],
+            [0.2, 0.05 * a, 0.5, 0.0, 0.0, 0.0, 1.0],
+        );
+    }
+    let frames: Vec<RgbImage> = (0..n)
+        .map(|i| RgbImage::new(8, 6, [i as u8 * 4, 100, 200].repeat(48)).unwrap())
+        .collect();
+    ep.cameras.head = Some(FrameSource::Decoded(frames.clone().into()));
+    if kind != SourceKind::HumanWild {
+        ep.gripper = Some((0..n).map(|i| [(i % 7 < 3) as u8 as f32, 1.0]).collect());
+    }
+    if kind == SourceKind::Robot {
+        ep.cameras.left_wrist = Some(FrameSource::Decoded(frames.into()));
+    }
+    ep
+}
+
+fn dataset(dir: &Path, kind: SourceKind, lens: &[usize]) {
+    let mut w = LeRobotWriter::create(dir, &DatasetMeta::new(kind, 15.0)).unwrap();
+    for (i, n) in lens.iter().enumerate() {
+        w.write_episode(&episode(kind, i, *n)).unwrap();
+    }
+    w.finish().unwrap();
+}
+
+fn vl_dataset(dir: &Path) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    let img = RgbImage::new(8, 6, [30, 60, 90].repeat(48)).unwrap();
+    std::fs::write(dir.join("a.png"), encode_png(&img).unwrap()).unwrap();
+    let json = dir.join("vl.jsonl");
+    std::fs::write(
+        &json,
+        concat!(
+            r#"{"id": 1, "image": "a.png", "conversations": [{"from": "human", "value": "<image>\nIs the drawer open?"}, {"from": "gpt", "value": "No."}]}"#,
+            "\n",
+            r#"{"id": 2, "image": "a.png", "conversations": [{"from": "human", "value": "<image>\nWhat is left of the bowl?"}, {"from": "gpt", "value": "A cup."}]}"#,
+        ),
+    )
+    .unwrap();
+    json
+}
+
+struct Data {
+    dir: tempfile::TempDir,
+    robot: PathBuf,
+    fewshot: PathBuf,
+    human_lab: PathBuf,
+    human_wild: PathBuf,
+    vl: PathBuf,
+    stats: PathBuf,
+}
+
+fn data() -> Data {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n);
+    dataset(&p("robot"), SourceKind::Robot, &[20, 14]);
+    dataset(&p("fewshot"), SourceKind::Robot, &[12]);
+    dataset(&p("human_lab"), SourceKind::HumanLab, &[16, 10]);
+    dataset(&p("human_wild"), SourceKind::HumanWild, &[18]);
+    let vl = vl_dataset(&p("vl"));
+    // Statistics pooled over the whole chain, as `bridgevla stats --config recipes/sim/chain.toml` does.
+    let entries: Vec<DataEntry> = ["robot", "fewshot", "human_lab", "human_wild"]
+        .iter()
+        .map(|n| entry(&p(n)))
+        .collect();
+    let refs: Vec<&DataEntry> = entries.iter().collect();
+    let report = pooled_stats(&refs, 15.0, 4, &ProgressBar::hidden()).unwrap();
+    let stats = p("norm_stats.json");
+    report.stats.save(&stats).unwrap();
+    Data {
+        robot: p("robot"),
+        fewshot: p("fewshot"),
+        human_lab: p("human_lab"),
+        human_wild: p("human_wild"),
+        vl,
+        stats,
+        dir,
+    }
+}
+
+fn entry(path: &Path) -> DataEntry {
+    DataEntry {
+        path: path.into(),
+        weight: 1.0,
+        supervise: None,
+        wrist_views: None,
+        mapping: None,
+        source_kind: None,
+        hand_closure: false,
+    }
+}
+
+fn data_list(paths: &[&Path]) -> String {
+    let items: Vec<String> = paths
+        .iter()
+        .map(|p| format!("{{path = {:?}, weight = 1.0}}", p.display().to_string()))
+        .collect();
+    format!("data=[{}]", items.join(", "))
+}
+
+/// Overrides that turn a committed `sim-s` recipe into a seconds-long `tiny` run over the test's data.
+fn tiny(d: &Data, out: &str, data: &[&Path], extra: &[String]) -> Vec<String> {
+    let mut v = vec![
+        "preset=tiny".to_string(),
+        "steps=2".into(),
+        "batch_size=4".into(),
+        "kv_repeat=2".into(),
+        "log_every=1".into(),
+        "checkpoint.every=1".into(),
+        format!("out={:?}", d.dir.path().join(out).display().to_string()),
+        format!("norm_stats={:?}", d.stats.display().to_string()),
+        data_list(data),
+        format!("vl=[{{path = {:?}}}]", d.vl.display().to_string()),
+    ];
+    v.extend_from_slice(extra);
+    v
+}
+
+/// Stage II recipes start from Stage I; these tests start from fresh weights instead.
+const FROM_VLM: &str = "init.checkpoint=\"\"";
+
+fn single() -> WorldConfig {
+    WorldConfig::single()
+}
+
+fn weights(dir: &Path) -> std::collections::HashMap<String, candle_core::Tensor> {
+    candle_core::safetensors::load(dir.join("model.safetensors"), &candle_core::Device::Cpu).unwrap()
+}
+
+fn metric_keys(run: &Path) -> Vec<String> {
+    let lines = MetricsLog::read(&run.join("metrics.jsonl")).unwrap();
+    let mut keys: Vec<String> = lines
+        .iter()
+        .flat_map(|l| l.as_object().unwrap().keys().cloned().collect::<Vec<_>>())
+        .collect();
+    keys.sort();
+    keys.dedup();
+    keys
+}
+
+#[test]
+fn the_committed_recipes_chain_stage_one_two_three() {
+    let d = data();
+    let dir = d.dir.path();
+    let mut chain = Vec::new();
+    let stage1 = TrainRecipe::load(
+        &recipes().join("stage1_human.toml"),
+        &tiny(&d, "s1", &[&d.human_wild, &d.human_lab], &[]),
+    )
+    .unwrap();
+    assert_eq!(stage1.supervise, ComponentSet::single(Component::Wrist3d));
+    assert!(stage1.binding.is_none());
+    let mut t = Trainer::new(stage1, &single(), false).unwrap();
+    t.run(&ProgressBar::hidden()).unwrap();
+    chain.push(dir.join("s1"));
+
+    let init = format!("init.checkpoint={:?}", dir.join("s1").display().to_string());
+    let stage2 = TrainRecipe::load(
+        &recipes().join("stage2_cotrain.toml"),
+        &tiny(
+            &d,
+            "s2",
+            &[&d.robot, &d.human_lab],
+            &[init, "vl_batch_size=2".into()],
+        ),
+    )
+    .unwrap();
+    assert!(stage2.binding.is_some());
+    let t = Trainer::new(stage2, &single(), false).unwrap();
+    // Stage II starts from Stage I's last checkpoint, weight for weight.
+    let s1 = weights(&resolve_checkpoint(&dir.join("s1")).unwrap());
+    for (name, var) in t.params() {
+        let a = s1[name].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let b = var.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        assert_eq!(a, b, "{name} differs from Stage I's checkpoint");
+    }
+    let mut t = t;
+    t.run(&ProgressBar::hidden()).unwrap();
+    chain.push(dir.join("s2"));
+
+    let init = format!("init.checkpoint={:?}", dir.join("s2").display().to_string());
+    let stage3 = TrainRecipe::load(
+        &recipes().join("stage3_fewshot.toml"),
+        &tiny(
+            &d,
+            "s3",
+            &[&d.robot, &d.human_lab, &d.fewshot],
+            &[init, "vl_batch_size=2".into()],
+        ),
+    )
+    .unwrap();
+    assert_eq!(stage3.stage.as_deref(), Some("III"));
+    let mut t = Trainer::new(stage3, &single(), false).unwrap();
+    t.run(&ProgressBar::hidden()).unwrap();
+    chain.push(dir.join("s3"));
+
+    // Stage I logs only the bridging action; II and III all three plus the VL loss.
+    let k1 = metric_keys(&chain[0]);
+    assert!(k1.contains(&"loss/wrist3d".into()), "{k1:?}");
+    assert!(
+        !k1.iter()
+            .any(|k| k == "loss/eef6d" || k == "loss/gripper" || k == "loss/vl"),
+        "{k1:?}"
+    );
+    for run in &chain[1..] {
+        let k = metric_keys(run);
+        for key in [
+            "loss/wrist3d",
+            "loss/eef6d",
+            "loss/gripper",
+            "loss/vl",
+            "time/data_ms",
+        ] {
+            assert!(
+                k.contains(&key.to_string()),
+                "{} lacks {key}: {k:?}",
+                run.display()
+            );
+        }
+    }
+    // One set of statistics for the whole chain, in every checkpoint.
+    let stats = std::fs::read_to_string(&d.stats).unwrap();
+    for run in &chain {
+        let ckpt = resolve_checkpoint(run).unwrap();
+        assert_eq!(
+            std::fs::read_to_string(ckpt.join("norm_stats.json")).unwrap(),
+            stats
+        );
+        assert!(run.join("loss.png").exists());
+        assert_eq!(ckpt.file_name().unwrap(), "step_000000002");
+    }
+}
+
+#[test]
+fn every_committed_recipe_loads() {
+    for dir in ["sim", "paper"] {
+        let dir = recipes().join("..").join(dir);
+        for e in std::fs::read_dir(&dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.extension().is_some_and(|x| x == "toml") && p.file_name().is_some_and(|n| n != "chain.toml")
+            {
+                TrainRecipe::load(&p, &[]).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+            }
+        }
+        // The chain files are statistics recipes.
+        bridgevla_data::recipe::DataRecipe::read(&dir.join("chain.toml")).unwrap();
+    }
+}
+
+#[test]
+fn a_run_folder_with_checkpoints_needs_resume() {
+    let d = data();
+    let o = tiny(&d, "r", &[&d.robot], &["steps=1".into(), FROM_VLM.into()]);
+    let r = TrainRecipe::load(&recipes().join("stage2_cotrain.toml"), &o).unwrap();
+    Trainer::new(r.clone(), &single(), false)
+        .unwrap()
+        .run(&ProgressBar::hidden())
+        .unwrap();
+    let err = Trainer::new(r.clone(), &single(), false)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("--resume"), "{err}");
+    // Resuming a finished run does nothing more and keeps its step.
+    let mut t = Trainer::new(r, &single(), true).unwrap();
+    assert_eq!(t.step(), 1);
+    assert_eq!(t.run(&ProgressBar::hidden()).unwrap().steps, 0);
+}
+
+#[test]
+fn accumulating_four_micro_batches_equals_one_batch_of_four_times_the_size() {
+    let d = data();
+    let run = |out: &str, micro: usize| {
+        let o = tiny(
+            &d,
+            out,
+            &[&d.robot, &d.human_lab],
+            &[
+                "batch_size=8".into(),
+                format!("micro_batch={micro}"),
+                "vl_batch_size=4".into(),
+                FROM_VLM.into(),
+            ],
+        );
+        let r = TrainRecipe::load(&recipes().join("stage2_cotrain.toml"), &o).unwrap();
+        let mut t = Trainer::new(r, &single(), false).unwrap();
+        assert_eq!(t.split().accum, 8 / micro);
+        let inputs = t.next_inputs().unwrap();
+        let (g, parts, loss, _) = t.gradients(&inputs).unwrap();
+        (g, parts, loss)
+    };
+    let (g1, p1, l1) = run("one", 8);
+    let (g4, p4, l4) = run("four", 2);
+    assert!((l1 - l4).abs() <= 1e-5 * l1.abs().max(1e-3), "{l1} vs {l4}");
+    assert_eq!(p1.action.1, p4.action.1);
+    assert_eq!(p1.vl.1, p4.vl.1);
+    let mut checked = 0;
+    for (a, b) in g1.0.iter().zip(&g4.0) {
+        let (Some(a), Some(b)) = (a, b) else {
+            assert_eq!(a.is_some(), b.is_some());
+            continue;
+        };
+        let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let scale = a.iter().fold(0f32, |m, x| m.max(x.abs())).max(1e-6);
+        let diff = a.iter().zip(&b).fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+        assert!(diff <= 1e-5 * scale, "max |Δ| {diff} vs scale {scale}");
+        checked += 1;
+    }
+    assert!(checked > 10);
+}
+
+#[test]
+fn a_nan_in_a_batch_is_skipped_counted_and_stops_the_run_past_the_limit() {
+    let d = data();
+    let o = tiny(
+        &d,
+        "nan",
+        &[&d.robot],
+        &["max_nonfinite=1".into(), FROM_VLM.into()],
+    );
+    let r = TrainRecipe::load(&recipes().join("stage2_cotrain.toml"), &o).unwrap();
+    let mut t = Trainer::new(r, &single(), false).unwrap();
+    let before: Vec<Vec<f32>> = t
+        .params()
+        .iter()
+        .map(|(_, v)| v.as_tensor().flatten_all().unwrap().to_vec1().unwrap())
+        .collect();
+    let mut inputs = t.next_inputs().unwrap();
+    inputs.micro[0].0[0].chunk.eef6d.as_mut().unwrap()[0] = f64::NAN;
+    let out = t.train_step(&inputs).unwrap();
+    assert!(!out.applied);
+    assert_eq!(t.nonfinite(), 1);
+    assert_eq!(t.step(), 1);
+    for ((name, v), b) in t.params().iter().zip(&before) {
+        assert_eq!(
+            &v.as_tensor().flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            b,
+            "{name} moved"
+        );
+    }
+    // A clean batch trains again.
+    let clean = t.next_inputs().unwrap();
+    assert!(t.train_step(&clean).unwrap().applied);
+    // One more bad step goes past max_nonfinite = 1: the run stops with an error naming the count.
+    let mut bad = t.next_inputs().unwrap();
+    bad.micro[0].0[1].chunk.gripper.as_mut().unwrap()[0] = f64::INFINITY;
+    let err = t.train_step(&bad).err().unwrap().to_string();
+    assert!(err.contains("2 steps had a non-finite"), "{err}");
+}
+
+#[test]
+fn binding_draws_follow_their_probabilities_and_only_for_robot_samples() {
+    let mut samples = bridgevla_train::bench::synthetic_samples(3000, 4, 8, 1);
+    let settings = DrawSettings {
+        seed: 5,
+        kv_repeat: 1,
+        supervise: ComponentSet::ALL,
+        binding: Some(Binding {
+            predict: 0.5,
+            include: 0.3,
+            substitute: 0.2,
+        }),
+    };
+    let sets = Binding::sets();
+    let mut counts = [0usize; 3];
+    for s in &samples {
+        let t = draw_targets(&settings, 3, s, 0);
+        counts[sets.iter().position(|x| *x == t).unwrap()] += 1;
+    }
+    for (c, p) in counts.iter().zip([0.5, 0.3, 0.2]) {
+        let f = *c as f64 / samples.len() as f64;
+        // Binomial standard error at n = 3000 is below 0.01; allow four of them.
+        assert!((f - p).abs() < 0.04, "{counts:?}");
+    }
+    // Human samples keep what they supervise (no binding draw).
+    for s in samples.iter_mut().take(50) {
+        s.source_kind = SourceKind::HumanLab;
+        s.chunk.eef6d = None;
+        let t = draw_targets(&settings, 3, s, 0);
+        assert_eq!(t, [Component::Wrist3d, Component::Gripper].into_iter().collect());
+    }
+}
