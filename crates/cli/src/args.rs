@@ -59,6 +59,9 @@ pub struct QuickstartArgs {
     /// Output folder; a second run with the same folder resumes instead of starting over.
     #[arg(long, default_value = "out/quickstart")]
     pub out: PathBuf,
+    /// A seconds-long pass over the whole pipeline on `tiny` (for tests).
+    #[arg(long, hide = true)]
+    pub smoke: bool,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]

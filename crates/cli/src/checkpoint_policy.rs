@@ -21,7 +21,9 @@ pub struct CheckpointPolicy {
 }
 
 impl CheckpointPolicy {
+    /// `dir` is a checkpoint folder or a training run folder (its newest checkpoint).
     pub fn load(dir: &Path, name: &str) -> anyhow::Result<Self> {
+        let dir = &bridgevla_train::trainer::resolve_checkpoint(dir)?;
         let device = bridgevla_model::default_device().context("opening the compute device")?;
         let policy = inference_policy(dir, &device).with_context(|| format!("loading {}", dir.display()))?;
         let stats = NormStatsFile::load_from_dir(dir).context("loading norm_stats.json")?;

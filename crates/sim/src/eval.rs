@@ -53,7 +53,7 @@ impl Default for EvalConfig {
     }
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct TrialResult {
     pub task: String,
     pub scene: u8,
@@ -63,7 +63,7 @@ pub struct TrialResult {
     pub frames: usize,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct Summary {
     pub name: String,
     pub group: String,
@@ -72,7 +72,7 @@ pub struct Summary {
     pub trials: usize,
 }
 
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct EvalReport {
     pub policy: String,
     pub tasks: Vec<Summary>,

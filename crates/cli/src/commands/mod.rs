@@ -10,6 +10,8 @@ mod bench;
 mod convert;
 mod dataset;
 mod init;
+mod pipeline;
+mod quickstart;
 mod serve;
 mod sim;
 mod stats;
@@ -19,11 +21,8 @@ mod vlm;
 /// Runs one parsed command line.
 pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        Command::Quickstart(_) => not_yet(
-            "quickstart",
-            "the quickstart issue (it needs sim, training and eval)",
-        ),
-        Command::Study(_) => not_yet("study", "the quickstart issue"),
+        Command::Quickstart(a) => quickstart::quickstart(a),
+        Command::Study(a) => quickstart::study(a),
         Command::Sim(c) => sim::run(c),
         Command::Init(a) => init::run(a),
         Command::Train(a) => train::run(a),

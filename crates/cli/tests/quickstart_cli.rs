@@ -1,0 +1,81 @@
+//! `bridgevla quickstart` end to end at its smoke scale (`tiny`, seconds): simulated data, Stage I → II → III
+//! and the pick-and-place baseline, closed-loop evaluation, `report.md` and `results.json` in SPEC §8's
+//! format; a second run with the same folder resumes instead of starting over.
+
+use std::process::Command;
+
+use serde_json::Value;
+
+fn quickstart(out: &std::path::Path) -> String {
+    let o = Command::new(env!("CARGO_BIN_EXE_bridgevla"))
+        .args(["quickstart", "--smoke", "--out"])
+        .arg(out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "quickstart failed:\n{err}");
+    err
+}
+
+#[test]
+fn quickstart_runs_end_to_end_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("qs");
+    quickstart(&out);
+    let results: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let evals = results["evaluations"].as_array().unwrap();
+    let names: std::collections::BTreeSet<&str> = evals.iter().map(|e| e["name"].as_str().unwrap()).collect();
+    assert_eq!(
+        names.into_iter().collect::<Vec<_>>(),
+        ["pick_place_only", "stage2_cotrain", "stage3_fewshot"]
+    );
+    for e in evals {
+        for key in ["name", "stage", "task", "group", "success", "progress", "trials"] {
+            assert!(e.get(key).is_some(), "{e} lacks {key}");
+        }
+        for key in ["success", "progress"] {
+            let v = e[key].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&v), "{key} = {v}");
+        }
+        assert!(["II", "III"].contains(&e["stage"].as_str().unwrap()));
+    }
+    assert!(
+        evals
+            .iter()
+            .any(|e| e["task"] == "open_drawer" && e["stage"] == "III")
+    );
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for needle in [
+        "Main results",
+        "open_drawer",
+        "pick_place",
+        "Training losses",
+        "Wall time",
+    ] {
+        assert!(report.contains(needle), "report lacks {needle}:\n{report}");
+    }
+    for run in [
+        "stage1_human",
+        "stage2_cotrain",
+        "stage3_fewshot",
+        "pick_place_only",
+    ] {
+        assert!(
+            out.join("runs/sim").join(run).join("loss.png").exists(),
+            "{run} has no loss plot"
+        );
+    }
+    // The recipes in the folder are the committed ones: a user can rerun any stage from them.
+    assert!(out.join("recipes/sim/stage2_cotrain.toml").exists());
+
+    // A second run resumes: nothing is collected, trained or evaluated again.
+    let metrics = out.join("runs/sim/stage2_cotrain/metrics.jsonl");
+    let before = std::fs::read(&metrics).unwrap();
+    let log = quickstart(&out);
+    assert!(!log.contains("collected "), "collected again:\n{log}");
+    assert_eq!(std::fs::read(&metrics).unwrap(), before);
+    let again: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    assert_eq!(again["evaluations"], results["evaluations"]);
+}
