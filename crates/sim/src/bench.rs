@@ -22,6 +22,10 @@ pub struct SweepRow {
     pub failed: Vec<u64>,
     /// Seeds whose progress score decreased somewhere along the expert's run.
     pub non_monotone: Vec<u64>,
+    /// Robot: the largest IK tracking error over all runs (metres, radians) between commanded and
+    /// reached end-effector poses.
+    pub max_tracking_m: f64,
+    pub max_tracking_rad: f64,
 }
 
 /// Runs every expert on seeds `first..first + seeds` without rendering.
@@ -42,6 +46,8 @@ pub fn expert_sweep(
                 rate: 0.0,
                 failed: Vec::new(),
                 non_monotone: Vec::new(),
+                max_tracking_m: 0.0,
+                max_tracking_rad: 0.0,
             };
             for seed in first..first + seeds as u64 {
                 let rec = record_episode(task, emb, seed, None)?;
@@ -50,6 +56,8 @@ pub fn expert_sweep(
                 } else {
                     row.failed.push(seed);
                 }
+                row.max_tracking_m = row.max_tracking_m.max(rec.tracking_error.0);
+                row.max_tracking_rad = row.max_tracking_rad.max(rec.tracking_error.1);
                 if rec.scores.windows(2).any(|w| w[1] < w[0]) {
                     row.non_monotone.push(seed);
                 }

@@ -74,6 +74,9 @@ pub struct Recorded {
     pub scores: Vec<f64>,
     /// True (noise-free) effector poses per frame [left, right]: the hand for humans.
     pub true_eef: Vec<[Isometry3<f64>; 2]>,
+    /// Robot: the largest distance (metres) and angle (radians) between a commanded and a reached
+    /// end-effector pose over the episode (the arms' IK residual); zero for humans.
+    pub tracking_error: (f64, f64),
 }
 
 /// Runs the expert of `task` on the training layout of `seed` and records it; renders when `renderer` is
@@ -129,6 +132,7 @@ pub fn record_episode_with(
     let mut views: [Vec<RgbImage>; 3] = Default::default();
     let mut scores = Vec::with_capacity(plan.len() + 1);
     let mut true_eef = Vec::with_capacity(plan.len() + 1);
+    let mut tracking = (0.0, 0.0);
     if human {
         // The hands start where a human would hold them for the gripper's rest pose.
         let p = sim.eef_poses();
@@ -149,6 +153,12 @@ pub fn record_episode_with(
                 f.pose
             };
             sim.frame(targets, f.grip);
+            for s in 0..2 {
+                if let Some(sol) = sim.ik_solution(s) {
+                    tracking.0 = f64::max(tracking.0, sol.pos_err);
+                    tracking.1 = f64::max(tracking.1, sol.rot_err);
+                }
+            }
         }
         if human {
             sim.set_head(style.head_pose(&base_head, t));
@@ -201,6 +211,7 @@ pub fn record_episode_with(
         progress,
         scores,
         true_eef,
+        tracking_error: tracking,
     })
 }
 

@@ -4,7 +4,9 @@
 //! Brief overview:
 //! - [`scene`] — a [`scene::Layout`] (table, fixtures, objects, head camera, two effectors) and its MJCF.
 //! - [`physics::Sim`] — the compiled scene, stepped one 15 Hz control frame at a time from end-effector
-//!   targets and gripper commands (mocap-coupled effectors, kinematic grasps).
+//!   targets and gripper commands: the robot's two 7-DoF arms ([`arm`]) follow them through
+//!   [`ik`] (damped least squares on MuJoCo's Jacobians); human hands are mocap-driven. Grasps are
+//!   kinematic holds that the robot makes only when both fingers touch the object (MuJoCo contacts).
 //! - [`render::Renderer`] — offscreen EGL rendering of the head and wrist cameras.
 //! - [`tasks`] — the paper's 15 tasks and "put {object} into {container}": layouts, scripted experts,
 //!   progress scores and success tests.
@@ -20,16 +22,19 @@
 //! `MUJOCO_DYNAMIC_LINK_DIR=$HOME/.cache/bridgevla/mujoco-3.17.0/lib` (and put it on `LD_LIBRARY_PATH`
 //! for binaries outside this crate). Rendering is offscreen EGL (Mesa's software rasterizer on CPU).
 //!
-//! Simplifications, on purpose: the effectors are mocap bodies (no arm kinematics; the two "7-DoF arms"
-//! are visual stubs), grasps are kinematic (see [`physics`]), and effector geometry does not collide, so
-//! "close" tasks push through a grasped handle.
+//! Simplifications, on purpose: the arms are driven kinematically in joint space (positions written, no
+//! torque control), a grasp freezes the held object's pose relative to the gripper once both fingers
+//! touch it (see [`physics`]), and only the fingers collide (with graspable things), so arm links pass
+//! through furniture and "close" tasks push through a grasped handle.
 
+pub mod arm;
 pub mod bench;
 pub mod collect;
 pub mod embodiment;
 pub mod error;
 pub mod eval;
 pub mod geom;
+pub mod ik;
 pub mod media;
 pub mod physics;
 pub mod policy;

@@ -4,12 +4,14 @@
 //!
 //! Every scene holds, besides the task's fixtures and objects:
 //! - a mocap body `head` whose frame *is* the MuJoCo head camera frame (looks down −z, y up);
-//! - two mocap effector bodies `eef_l`, `eef_r` (z = approach direction): for the robot a parallel gripper
-//!   with a wrist camera (fingers along the body's y), for a human a skin-coloured hand with curling
-//!   fingers. Each has a site `grasp_l` / `grasp_r` at [`GRASP_OFFSET`] along z, where objects are held.
+//! - two effector bodies `eef_l`, `eef_r` (z = approach direction): for the robot the parallel grippers
+//!   at the flanges of two 7-DoF arms on a torso (see `arm.rs`), each with a wrist camera (fingers along
+//!   the body's y); for a human mocap-driven skin-coloured hands with curling fingers (no arms). Each has
+//!   a site `grasp_l` / `grasp_r` at [`GRASP_OFFSET`] along z, where objects are held.
 //!
-//! Effector geoms never collide: grasping is kinematic (see `physics.rs`), which keeps the expert's
-//! success rate a property of the task logic rather than of contact tuning.
+//! Contacts: the robot's fingers collide with graspable geoms only (free objects and the door and drawer
+//! handles, which take `conaffinity` 3), so a touch can trigger a grasp (see `physics.rs`); arm links,
+//! palms and human hands are visual.
 //!
 //! ```
 //! use bridgevla_sim::scene::{Layout, Embodiment, Fixture};
@@ -30,7 +32,7 @@ pub const TABLE_Z: f64 = 0.75;
 /// Where on the effector's z axis (approach direction) a held object's grasp point sits.
 pub const GRASP_OFFSET: f64 = 0.045;
 /// Gripper finger half-opening when open (metres along the body's y).
-pub const FINGER_OPEN: f64 = 0.04;
+pub const FINGER_OPEN: f64 = 0.046;
 pub const FINGER_CLOSED: f64 = 0.008;
 /// Human finger curl when the hand is closed (radians).
 pub const HAND_CURL: f64 = 1.3;
@@ -237,6 +239,7 @@ impl Layout {
   <geom friction="1.2 0.02 0.002" solref="0.004 1" condim="4"/>
   <site rgba="0 0 0 0"/>
   <default class="visual"><geom contype="0" conaffinity="0" group="1"/></default>
+  <default class="graspable"><geom conaffinity="{ga}"/></default>
 </default>
 <worldbody>
   <light pos="0.4 0 2.4" dir="0.2 0 -1" directional="true" diffuse="0.5 0.5 0.5" castshadow="false"/>
@@ -245,6 +248,7 @@ impl Layout {
   <geom class="visual" type="box" pos="0.75 0 {tl}" size="0.04 0.04 {tlh}" rgba="0.4 0.3 0.2 1"/>
 "#,
             ts = crate::physics::TIMESTEP,
+            ga = crate::arm::GRASPABLE_CONAFFINITY,
             tz = TABLE_Z - 0.025,
             tl = (TABLE_Z - 0.05) / 2.0,
             tlh = (TABLE_Z - 0.05) / 2.0,
@@ -271,11 +275,14 @@ impl Layout {
   </body>"#,
             mjcf_pose(&self.head)
         );
-        for (side, rest) in ["l", "r"].iter().zip(&self.rest) {
-            if self.embodiment.is_human() {
+        if self.embodiment.is_human() {
+            for (side, rest) in ["l", "r"].iter().zip(&self.rest) {
                 hand_mjcf(&mut x, side, rest);
-            } else {
-                gripper_mjcf(&mut x, side, rest);
+            }
+        } else {
+            crate::arm::torso_mjcf(&mut x);
+            for side in 0..2 {
+                crate::arm::arm_mjcf(&mut x, side);
             }
         }
         x.push_str("</worldbody>\n<contact>\n");
@@ -294,9 +301,13 @@ pub fn default_head(offset: [f64; 3], look_jitter_y: f64) -> Isometry3<f64> {
     look_at(eye, Vector3::new(0.74, look_jitter_y, TABLE_Z))
 }
 
+/// Height of the effectors' rest poses above the table: high enough that the open fingers clear the
+/// handle of a wide-open microwave door, which swings to just below them.
+pub const REST_HEIGHT: f64 = 0.3;
+
 pub fn rest_poses() -> [Isometry3<f64>; 2] {
-    let l = Isometry3::from_parts([0.42, 0.28, TABLE_Z + 0.22].into(), top_down(0.0));
-    let r = Isometry3::from_parts([0.42, -0.28, TABLE_Z + 0.22].into(), top_down(0.0));
+    let l = Isometry3::from_parts([0.42, 0.28, TABLE_Z + REST_HEIGHT].into(), top_down(0.0));
+    let r = Isometry3::from_parts([0.42, -0.28, TABLE_Z + REST_HEIGHT].into(), top_down(0.0));
     [l, r]
 }
 
@@ -320,11 +331,11 @@ pub fn fixture_body(f: &Fixture) -> String {
 /// Microwave dimensions (body frame at the footprint centre, x away from the robot).
 pub mod microwave {
     pub const HALF_DEPTH: f64 = 0.18;
-    pub const HALF_WIDTH: f64 = 0.25;
+    pub const HALF_WIDTH: f64 = 0.2;
     pub const HEIGHT: f64 = 0.30;
     pub const WALL: f64 = 0.015;
     /// Handle position in the door frame (hinge at the door frame origin, door spans −y).
-    pub const HANDLE: [f64; 3] = [-0.05, -0.45, 0.15];
+    pub const HANDLE: [f64; 3] = [-0.05, -0.36, 0.15];
     pub const DOOR_MAX: f64 = 1.9;
 }
 
@@ -416,7 +427,7 @@ fn fixture_mjcf(x: &mut String, f: &Fixture, excludes: &mut Vec<(String, String)
       <joint name="mw_hinge" type="hinge" axis="0 0 -1" range="0 {DOOR_MAX}" damping="4" armature="0.05" ref="0"/>
       <geom type="box" pos="-0.012 -{hw} {hz}" size="0.012 {hw} {hh}" rgba="0.18 0.2 0.24 1"/>
       <geom type="box" pos="-0.03 {hy} {hz}" size="0.018 0.008 0.008" rgba="0.7 0.7 0.72 1" class="visual"/>
-      <geom type="box" pos="{hx} {hy} {hz}" size="0.008 0.012 0.07" rgba="0.75 0.75 0.78 1"/>
+      <geom name="mw_handle" class="graspable" type="box" pos="{hx} {hy} {hz}" size="0.008 0.012 0.07" rgba="0.75 0.75 0.78 1"/>
       <site name="mw_handle" pos="{hx} {hy} {hz}" size="0.01"/>
     </body>
   </body>"#,
@@ -479,7 +490,7 @@ fn fixture_mjcf(x: &mut String, f: &Fixture, excludes: &mut Vec<(String, String)
             );
             let _ = writeln!(
                 x,
-                r#"      <geom type="box" pos="{} 0 {}" size="0.008 0.06 0.008" rgba="0.75 0.75 0.78 1"/>
+                r#"      <geom name="drawer_handle" class="graspable" type="box" pos="{} 0 {}" size="0.008 0.06 0.008" rgba="0.75 0.75 0.78 1"/>
       <site name="drawer_handle" pos="{} {} {}" size="0.01"/>
     </body>
   </body>"#,
@@ -604,7 +615,11 @@ fn fixture_mjcf(x: &mut String, f: &Fixture, excludes: &mut Vec<(String, String)
 fn object_mjcf(x: &mut String, o: &Object) {
     let c = rgba(o.rgba);
     let name = o.body_name();
-    let _ = writeln!(x, r#"  <body name="{name}" {}>"#, mjcf_pose(&o.pose));
+    let _ = writeln!(
+        x,
+        r#"  <body name="{name}" childclass="graspable" {}>"#,
+        mjcf_pose(&o.pose)
+    );
     let _ = writeln!(x, r#"    <freejoint name="{name}_free"/>"#);
     match o.shape {
         Shape::Box { half } => {
@@ -667,29 +682,6 @@ fn object_mjcf(x: &mut String, o: &Object) {
         }
     }
     x.push_str("  </body>\n");
-}
-
-fn gripper_mjcf(x: &mut String, side: &str, rest: &Isometry3<f64>) {
-    let palm = "0.85 0.12 0.7 1";
-    let _ = writeln!(
-        x,
-        r#"  <body name="eef_{side}" mocap="true" {pose}>
-    <geom class="visual" type="box" size="0.022 0.05 0.014" rgba="{palm}"/>
-    <geom class="visual" type="cylinder" pos="0 0 -0.08" size="0.03 0.066" rgba="0.55 0.57 0.6 1"/>
-    <geom class="visual" type="cylinder" pos="0 0 -0.25" size="0.035 0.1" rgba="0.45 0.47 0.5 1"/>
-    <site name="grasp_{side}" pos="0 0 {GRASP_OFFSET}" size="0.006" rgba="0 0 0 0"/>
-    <camera name="wrist_{side}" pos="0.055 0 -0.02" xyaxes="0 1 0 1 0 0.35" fovy="{WRIST_FOVY_DEG}"/>
-    <body name="finger_{side}1" pos="0 0 0">
-      <joint name="finger_{side}1" type="slide" axis="0 1 0" range="0 0.05"/>
-      <geom class="visual" type="box" pos="0 0 0.038" size="0.012 0.006 0.026" rgba="0.25 0.25 0.28 1" mass="0.02"/>
-    </body>
-    <body name="finger_{side}2" pos="0 0 0">
-      <joint name="finger_{side}2" type="slide" axis="0 -1 0" range="0 0.05"/>
-      <geom class="visual" type="box" pos="0 0 0.038" size="0.012 0.006 0.026" rgba="0.25 0.25 0.28 1" mass="0.02"/>
-    </body>
-  </body>"#,
-        pose = mjcf_pose(rest),
-    );
 }
 
 fn hand_mjcf(x: &mut String, side: &str, rest: &Isometry3<f64>) {

@@ -33,7 +33,7 @@ fn hit_rate(
     without: &bridgevla_data::FrameSource,
 ) -> (f64, usize) {
     let (mut hits, mut total) = (0, 0);
-    for t in (0..t_wc.len()).step_by(3) {
+    for t in (0..t_wc.len()).step_by(2) {
         let (a, b) = (with.frame(t).unwrap(), without.frame(t).unwrap());
         for w in wrists {
             let p = t_wc[t].inverse() * Point3::from(iso(&w[t]).translation.vector);

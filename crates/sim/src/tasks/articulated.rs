@@ -27,10 +27,19 @@ const DRAWER_CLOSED: f64 = 0.015;
 /// A horizontal approach along world yaw `yaw` (effector z horizontal), fingers vertical, tilted down by
 /// `pitch`.
 pub fn front(yaw: f64, pitch: f64) -> UnitQuaternion<f64> {
+    front_level(yaw, pitch) * UnitQuaternion::from_euler_angles(0.0, 0.0, FRAC_PI_2)
+}
+
+/// The same approach with the fingers horizontal (closing across a vertical bar such as the door
+/// handle).
+pub fn front_level(yaw: f64, pitch: f64) -> UnitQuaternion<f64> {
     UnitQuaternion::from_euler_angles(0.0, 0.0, yaw)
         * UnitQuaternion::from_euler_angles(0.0, FRAC_PI_2 + pitch, 0.0)
-        * UnitQuaternion::from_euler_angles(0.0, 0.0, FRAC_PI_2)
 }
+
+/// The wiping grip: top-down tilted forward by this much (radians), so the arm reaches the far side of
+/// the microwave top without stretching.
+const WIPE_TILT: f64 = 0.9;
 
 pub fn setup(s: &mut Setup, rng: &mut SimRng, placer: &mut Placer) {
     use TaskKind::*;
@@ -48,7 +57,9 @@ pub fn setup(s: &mut Setup, rng: &mut SimRng, placer: &mut Placer) {
             s.extent = [open, 0.0, 0.0];
         }
         _ => {
-            let at = [rng.uniform(0.92, 0.98), rng.uniform(-0.12, 0.12)];
+            // Close enough that the arms reach the far side of the top, far enough that the opened door's
+            // handle stays at a comfortable distance in front of the torso.
+            let at = [rng.uniform(0.9, 0.95), rng.uniform(-0.08, 0.08)];
             let door = match s.task {
                 OpenMicrowave | WipeLeftToRight | WipeRightToLeft => 0.0,
                 CloseMicrowave => rng.uniform(1.35, 1.75),
@@ -58,7 +69,13 @@ pub fn setup(s: &mut Setup, rng: &mut SimRng, placer: &mut Placer) {
             placer.occupy([at[0] - 0.05, at[1]], 0.36);
             // The opened door sweeps the area left of the front; keep distractors off it.
             placer.occupy([at[0] - 0.4, at[1] + 0.25], 0.2);
-            s.side = 1;
+            // The door swings towards the robot's left (hinge on the left edge): the left arm opens and
+            // closes it; the right arm, clear of the open door, moves the bowl.
+            s.side = if matches!(s.task, OpenMicrowave | CloseMicrowave) {
+                0
+            } else {
+                1
+            };
             s.extent = [door, 0.0, 0.0];
             let bowl = Shape::Bowl {
                 radius: 0.065,
@@ -95,8 +112,9 @@ pub fn setup(s: &mut Setup, rng: &mut SimRng, placer: &mut Placer) {
                 WipeLeftToRight | WipeRightToLeft => {
                     let l2r = s.task == WipeLeftToRight;
                     let from = if l2r { 1.0 } else { -1.0 };
+                    // Folded: narrow enough across y for the open gripper to straddle it.
                     let towel = Shape::Box {
-                        half: [0.055, 0.045, 0.004],
+                        half: [0.055, 0.03, 0.006],
                     };
                     let start = [
                         at[0] + rng.uniform(-0.05, 0.02),
@@ -143,9 +161,13 @@ pub fn plan(s: &Setup, sim: &Sim) -> Plan {
             let q0 = sim.joint_value("mw_hinge").unwrap_or(0.0);
             let q1 = if s.task == OpenMicrowave { DOOR_PULL } else { 0.0 };
             let h = j.handle_at(q0);
-            let rot = |q: f64| front(-q, 0.0);
+            let rot = |q: f64| front_level(-q, 0.0);
             let approach = rot(q0) * Vector3::z();
-            b.go(side, grasp_pose(h - approach * 0.1, rot(q0)));
+            // Come down to the pre-grasp from above: a wide-open door's handle stands right below the
+            // rest pose, and a direct path would sweep the fingers through it.
+            let pre = h - approach * 0.1;
+            b.go(side, grasp_pose(pre + Vector3::new(0.0, 0.0, 0.12), rot(q0)));
+            b.go(side, grasp_pose(pre, rot(q0)));
             b.go(side, grasp_pose(h, rot(q0)));
             b.grip(side, true);
             let n = ((q1 - q0).abs() / 0.12).ceil().max(1.0) as usize;
@@ -233,7 +255,7 @@ pub fn plan(s: &Setup, sim: &Sim) -> Plan {
         }
         WipeLeftToRight | WipeRightToLeft => {
             let g = sim.object_grasp_point(s.object);
-            let rot = top_down(0.0);
+            let rot = UnitQuaternion::from_euler_angles(0.0, -WIPE_TILT, 0.0) * top_down(0.0);
             b.go(side, grasp_pose(g + Vector3::new(0.0, 0.0, 0.1), rot));
             b.go(side, grasp_pose(g, rot));
             b.grip(side, true);

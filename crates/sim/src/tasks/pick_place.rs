@@ -43,11 +43,12 @@ pub fn setup(s: &mut Setup, rng: &mut SimRng, placer: &mut Placer) {
     // Object and container on opposite halves half of the time, so both arms learn to reach across.
     let obj_left = rng.coin(0.5);
     let cont_left = if rng.coin(0.5) { !obj_left } else { obj_left };
-    let side_y = |left: bool| if left { (0.05, 0.45) } else { (-0.45, -0.05) };
+    // Within both arms' reach: an arm carries across to the far side's containers too.
+    let side_y = |left: bool| if left { (0.05, 0.4) } else { (-0.4, -0.05) };
     let r = half[0].hypot(half[1]);
-    let c = placer.place(rng, (0.6, 0.85), side_y(cont_left), r);
+    let c = placer.place(rng, (0.6, 0.78), side_y(cont_left), r);
     s.layout.fixtures.push(bin(ci, c));
-    let at = placer.place(rng, (0.45, 0.75), side_y(obj_left), shape.footprint());
+    let at = placer.place(rng, (0.45, 0.72), side_y(obj_left), shape.footprint());
     s.layout.objects.push(object_on_table(
         "target",
         noun,

@@ -265,6 +265,10 @@ pub fn plan(s: &Setup, sim: &Sim) -> Plan {
                 carry(at(plate + Vector3::new(0.0, 0.0, 0.005 + 0.012), flat), &rel),
             );
             b.grip(side, false);
+            // The fingers now lie above and below the flat toast: slide out along the approach axis
+            // before lifting, or the lower finger would lift the toast again.
+            let approach = b.pose(side).rotation * Vector3::z();
+            b.shift(side, -approach * 0.08);
             b.shift(side, Vector3::new(0.0, 0.0, 0.1));
         }
         UnplugCharger => {
