@@ -3,7 +3,8 @@
 //!
 //! Per frame t (15 Hz; frame 0 is the initial state, frame j+1 the state after the expert's j-th command):
 //! - `head_camera`: `T_wc` in OpenCV axes (`T_mujoco · diag(1, −1, −1, 1)`, SPEC §1), world = robot base;
-//! - `left_wrist` / `right_wrist`: robot end-effector poses (exact), or human wrist poses as an estimator
+//! - `left_wrist` / `right_wrist`: robot end-effector poses as the arms reached them (MuJoCo's pose of the
+//!   end-effector sites, noise-free; not the expert's command), or human wrist poses as an estimator
 //!   would report them (noisy, see `embodiment.rs`);
 //! - `gripper` [left, right] ∈ {0, 1} (robot gripper, or hand closure for `human_lab`; absent for
 //!   `human_wild`);

@@ -11,8 +11,8 @@ fn experts_succeed_with_monotone_progress() {
     let mut failures = Vec::new();
     for task in TaskKind::ALL {
         for (emb, seeds) in [
-            (Embodiment::Robot, 0..2),
-            (Embodiment::HumanLab, 0..2),
+            (Embodiment::Robot, 0..3),
+            (Embodiment::HumanLab, 0..3),
             (Embodiment::HumanWild, 5..6),
         ] {
             for seed in seeds {
