@@ -479,8 +479,9 @@ impl Sim {
         self.data.mocap_quat_mut()[self.head_mocap] = quat_wxyz(&pose.rotation);
     }
 
-    /// Moves both effectors' geometry far out of view (or back), without changing their logical poses:
-    /// renders without them show what the effectors cover. Call with `false` before stepping again.
+    /// Moves both effectors' geometry (the robot's whole arms with their grippers, or the human hands)
+    /// far out of view (or back), without changing their logical poses or what they hold: renders
+    /// without them show what the effectors cover. Call with `false` before stepping again.
     pub fn set_effectors_hidden(&mut self, hidden: bool) {
         self.hidden = hidden;
         let lift = if hidden { 10.0 } else { 0.0 };
