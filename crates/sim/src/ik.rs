@@ -329,7 +329,7 @@ impl Ik {
     }
 }
 
-/// The rotation-vector angle (radians) and distance (metres) between two poses.
+/// The distance (metres) and rotation angle (radians) between two poses.
 pub fn pose_error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
     let d: Vector3<f64> = a.translation.vector - b.translation.vector;
     (d.norm(), a.rotation.angle_to(&b.rotation))
