@@ -79,6 +79,9 @@ pub struct StudyArgs {
     pub out: PathBuf,
     #[arg(long, value_enum, default_value = "small")]
     pub scale: Scale,
+    /// A short pass over every run of the study on `tiny` (for tests).
+    #[arg(long, hide = true)]
+    pub smoke: bool,
 }
 
 #[derive(Debug, Subcommand)]

@@ -7,7 +7,7 @@ use std::path::Path;
 use anyhow::Context;
 use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
 use bridgevla_data::image::square_view;
-use bridgevla_model::policy::{BridgePolicy, ChunkRequest, inference_policy};
+use bridgevla_model::policy::{BridgePolicy, ChunkRequest, PredictedChunk, inference_policy};
 use bridgevla_sim::policy::{ActionChunk, EpisodeContext, Observation, Policy};
 use bridgevla_sim::render::Rgb;
 use bridgevla_sim::{Result as SimResult, SimError};
@@ -58,6 +58,17 @@ impl Policy for CheckpointPolicy {
     }
 
     fn act(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
+        let chunk = self.predict(obs, false)?;
+        Ok(ActionChunk {
+            eef6d: chunk.eef6d,
+            gripper: chunk.gripper,
+        })
+    }
+}
+
+impl CheckpointPolicy {
+    /// One chunk for `obs`; with `wrist3d`, also the separate `{wrist3d}` draw (the actions are the same).
+    pub fn predict(&mut self, obs: &Observation<'_>, wrist3d: bool) -> SimResult<PredictedChunk> {
         let views: Vec<Vec<u8>> = obs.images.iter().map(|i| self.square(i)).collect();
         let req = ChunkRequest {
             views: [&views[0], &views[1], &views[2]],
@@ -65,19 +76,14 @@ impl Policy for CheckpointPolicy {
         };
         self.calls += 1;
         let seed = self.seed.wrapping_mul(1_000_003).wrapping_add(self.calls);
-        let chunk = self
-            .policy
-            .predict(&[req], &self.normalizer, seed, false)
+        self.policy
+            .predict(&[req], &self.normalizer, seed, wrist3d)
             .map_err(|e| SimError::Policy {
                 message: e.to_string(),
             })?
             .pop()
             .ok_or_else(|| SimError::Policy {
                 message: "the policy returned no chunk".into(),
-            })?;
-        Ok(ActionChunk {
-            eef6d: chunk.eef6d,
-            gripper: chunk.gripper,
-        })
+            })
     }
 }

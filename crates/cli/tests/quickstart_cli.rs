@@ -79,3 +79,48 @@ fn quickstart_runs_end_to_end_and_resumes() {
         serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
     assert_eq!(again["evaluations"], results["evaluations"]);
 }
+
+#[test]
+fn study_trains_every_comparison_and_projects_the_alignment() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("study");
+    let o = Command::new(env!("CARGO_BIN_EXE_bridgevla"))
+        .args(["study", "--smoke", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        o.status.success(),
+        "study failed:\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let results: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let names: std::collections::BTreeSet<&str> = results["evaluations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["name"].as_str().unwrap())
+        .collect();
+    for run in [
+        "pick_place_only",
+        "cotrain_from_vlm",
+        "stage2_cotrain",
+        "stage3_fewshot",
+        "six_dof_human",
+        "no_binding",
+        "stage3_from_vlm",
+        "stage1_to_stage3",
+        "upper_bound",
+    ] {
+        assert!(names.contains(run), "{run} was not evaluated: {names:?}");
+    }
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    for t in ["Table 3", "Table 4", "Table 5", "Table 6", "Alignment"] {
+        assert!(report.contains(t), "report lacks {t}");
+    }
+    // The 6-DoF ablation really trained human data on eef6d, not wrist3d.
+    let recipe = std::fs::read_to_string(out.join("runs/sim/six_dof_human/recipe.toml")).unwrap();
+    assert!(recipe.contains("human_actions = \"6dof\""), "{recipe}");
+    assert!(out.join("alignment/stage2_cotrain/alignment_00.png").exists());
+}

@@ -6,6 +6,7 @@ use anyhow::bail;
 
 use crate::args::{Cli, Command};
 
+mod alignment;
 mod bench;
 mod convert;
 mod dataset;

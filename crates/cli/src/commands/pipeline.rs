@@ -22,6 +22,7 @@ use bridgevla_train::recipe::TrainRecipe;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 
+use super::alignment::AlignmentProbe;
 use super::train::train_recipe;
 use crate::checkpoint_policy::CheckpointPolicy;
 
@@ -118,6 +119,8 @@ pub struct Plan {
     pub scale: Scale,
     pub runs: Vec<Run>,
     pub comparisons: Vec<Comparison>,
+    /// Runs whose predicted wrist3d and eef6d are projected onto the head view (the alignment figure).
+    pub alignment: Vec<&'static str>,
 }
 
 const STAGE: [&str; 3] = ["I", "II", "III"];
@@ -218,11 +221,17 @@ impl Plan {
             evaluations.extend(report.evaluations(run.name, STAGE[run.stage]));
             reports.push((run, report));
         }
+        let mut alignment = Vec::new();
+        for name in &self.alignment {
+            let a = timer.time(format!("alignment {name}"), || self.alignment(out, name))?;
+            alignment.push((*name, a));
+        }
         let results = json!({ "evaluations": evaluations });
         let path = out.join("results.json");
         std::fs::write(&path, serde_json::to_string_pretty(&results)?)
             .with_context(|| format!("writing {}", path.display()))?;
-        let report = self.report(out, &reports, &timer, started.elapsed().as_secs_f64())?;
+        let mut report = self.report(out, &reports, &timer, started.elapsed().as_secs_f64())?;
+        report += &alignment_section(&alignment);
         let path = out.join("report.md");
         std::fs::write(&path, report).with_context(|| format!("writing {}", path.display()))?;
         eprintln!(
@@ -441,6 +450,37 @@ impl Plan {
         Ok(report)
     }
 
+    /// Mean pixel distance between projected wrist3d and eef6d (None: nothing in view) and the images.
+    fn alignment(&self, out: &Path, name: &str) -> anyhow::Result<(Option<f64>, Vec<String>)> {
+        let dir = out.join("alignment").join(name);
+        let cached = dir.join("alignment.json");
+        if !cached.exists() {
+            let cfg = EvalConfig {
+                tasks: self.scale.tasks.clone(),
+                trials: 2,
+                image_size: self.image_size(),
+                seed: self.scale.seed + 7,
+                ..EvalConfig::default()
+            };
+            let policy = CheckpointPolicy::load(&Self::run_dir(out, name), name)?;
+            let mut probe = AlignmentProbe::new(policy, &dir);
+            let b = bar(&format!(
+                "{{spinner}} projecting {name}'s wrist3d and eef6d ({{elapsed}})"
+            ));
+            evaluate(&cfg, &mut probe).with_context(|| format!("alignment of {name}"))?;
+            b.finish_and_clear();
+            std::fs::write(&cached, json!({ "mean_px": probe.mean_distance() }).to_string())?;
+        }
+        let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&cached)?)?;
+        let mut images: Vec<String> = std::fs::read_dir(&dir)?
+            .filter_map(|e| e.ok()?.file_name().into_string().ok())
+            .filter(|n| n.ends_with(".png"))
+            .map(|n| format!("alignment/{name}/{n}"))
+            .collect();
+        images.sort();
+        Ok((v["mean_px"].as_f64(), images))
+    }
+
     fn report(
         &self,
         out: &Path,
@@ -581,6 +621,29 @@ impl Plan {
             ours.1
         )
     }
+}
+
+fn alignment_section(rows: &[(&str, (Option<f64>, Vec<String>))]) -> String {
+    if rows.is_empty() {
+        return String::new();
+    }
+    let mut md = "## Alignment of the predicted wrist3d and eef6d (paper's alignment figure)\n\n\
+                  At the first frame of two episodes per evaluation task, the predicted `wrist3d` chunk (red) and the \
+                  `eef6d` chunk executed from the current end-effector poses (blue) are projected onto the head view. \
+                  Distance: mean over steps and arms, in pixels of the policy's view.\n\n\
+                  | run | mean distance (px) |\n|---|---:|\n"
+        .to_string();
+    for (name, (d, _)) in rows {
+        md += &format!("| {name} | {} |\n", d.map_or("–".into(), |d| format!("{d:.1}")));
+    }
+    md += "\n";
+    for (name, (_, images)) in rows {
+        for img in images.iter().take(4) {
+            md += &format!("![{name}]({img}) ");
+        }
+        md += "\n\n";
+    }
+    md
 }
 
 fn cell(rep: &EvalReport, task: &str) -> String {

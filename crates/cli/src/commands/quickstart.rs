@@ -76,6 +76,7 @@ pub fn quickstart(a: QuickstartArgs) -> anyhow::Result<ExitCode> {
         },
         runs: vec![STAGE1, STAGE2, STAGE3, PICK_PLACE_ONLY],
         comparisons: vec![main_results()],
+        alignment: Vec::new(),
     };
     plan.execute(&a.out)?;
     Ok(ExitCode::SUCCESS)
@@ -101,6 +102,10 @@ const fn run(
 
 pub fn study(a: StudyArgs) -> anyhow::Result<ExitCode> {
     let scale = match a.scale {
+        _ if a.smoke => Scale {
+            robot_task_episodes: 1,
+            ..smoke_scale()
+        },
         // Sized for 3 hours on 2 CPU cores.
         StudyScale::Small => Scale {
             name: "small",
@@ -207,6 +212,7 @@ pub fn study(a: StudyArgs) -> anyhow::Result<ExitCode> {
                 rows: vec![STAGE2.name, "upper_bound"],
             },
         ],
+        alignment: vec![STAGE2.name, STAGE3.name, "no_binding"],
     };
     plan.execute(&a.out)?;
     Ok(ExitCode::SUCCESS)
