@@ -92,7 +92,7 @@ impl Policy for AlignmentProbe {
         let mut dist = Vec::new();
         for (wp, ep) in wrist.iter().zip(&eef) {
             for side in 0..2 {
-                let e_cam = (&cam * &ep[side]).translation();
+                let e_cam = cam.transform_point(&ep[side].translation());
                 let a = project(k, &wp[side]);
                 let b = project(k, &e_cam);
                 if let Some((u, v)) = b {

@@ -451,7 +451,7 @@ impl Plan {
     }
 
     /// Mean pixel distance between projected wrist3d and eef6d (None: nothing in view) and the images.
-    fn alignment(&self, out: &Path, name: &str) -> anyhow::Result<(Option<f64>, Vec<String>)> {
+    fn alignment(&self, out: &Path, name: &str) -> anyhow::Result<Alignment> {
         let dir = out.join("alignment").join(name);
         let cached = dir.join("alignment.json");
         if !cached.exists() {
@@ -623,7 +623,10 @@ impl Plan {
     }
 }
 
-fn alignment_section(rows: &[(&str, (Option<f64>, Vec<String>))]) -> String {
+/// One run's alignment: mean pixel distance (None: nothing in view) and its images.
+type Alignment = (Option<f64>, Vec<String>);
+
+fn alignment_section(rows: &[(&str, Alignment)]) -> String {
     if rows.is_empty() {
         return String::new();
     }
