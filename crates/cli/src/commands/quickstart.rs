@@ -119,7 +119,7 @@ pub fn study(a: StudyArgs) -> anyhow::Result<ExitCode> {
             human_lab_episodes: 15,
             pick_place_episodes: 60,
             robot_task_episodes: 15,
-            steps: [300, 250, 120],
+            steps: [400, 400, 200],
             trials: 8,
             ..quickstart_scale()
         },
