@@ -92,15 +92,7 @@ fn loader(k: usize) {
         w.write_episode(&ep).expect("episode");
     }
     w.finish().expect("finish");
-    let entry = DataEntry {
-        path: root,
-        weight: 1.0,
-        supervise: None,
-        wrist_views: None,
-        mapping: None,
-        source_kind: None,
-        hand_closure: false,
-    };
+    let entry = DataEntry::new(root);
     let cfg = LoaderConfig::new(112, k, 32);
     let mut l = Loader::new(&[entry], cfg, None, 0).expect("loader");
     l.next_batch().expect("warm-up batch");

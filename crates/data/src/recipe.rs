@@ -58,6 +58,21 @@ pub struct DataEntry {
     pub hand_closure: bool,
 }
 
+impl DataEntry {
+    /// A dataset at `path` with weight 1 and its source kind's defaults.
+    pub fn new(path: impl Into<PathBuf>) -> Self {
+        DataEntry {
+            path: path.into(),
+            weight: 1.0,
+            supervise: None,
+            wrist_views: None,
+            mapping: None,
+            source_kind: None,
+            hand_closure: false,
+        }
+    }
+}
+
 fn default_hz() -> f64 {
     15.0
 }

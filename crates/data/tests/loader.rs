@@ -43,13 +43,8 @@ fn dataset(dir: &Path, kind: SourceKind, lens: &[usize]) {
 
 fn entry(path: &Path, weight: f64) -> DataEntry {
     DataEntry {
-        path: path.into(),
         weight,
-        supervise: None,
-        wrist_views: None,
-        mapping: None,
-        source_kind: None,
-        hand_closure: false,
+        ..DataEntry::new(path)
     }
 }
 

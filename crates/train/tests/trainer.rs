@@ -90,7 +90,7 @@ fn data() -> Data {
     // Statistics pooled over the whole chain, as `bridgevla stats --config recipes/sim/chain.toml` does.
     let entries: Vec<DataEntry> = ["robot", "fewshot", "human_lab", "human_wild"]
         .iter()
-        .map(|n| entry(&p(n)))
+        .map(|n| DataEntry::new(p(n)))
         .collect();
     let refs: Vec<&DataEntry> = entries.iter().collect();
     let report = pooled_stats(&refs, 15.0, 4, &ProgressBar::hidden()).unwrap();
@@ -104,18 +104,6 @@ fn data() -> Data {
         vl,
         stats,
         dir,
-    }
-}
-
-fn entry(path: &Path) -> DataEntry {
-    DataEntry {
-        path: path.into(),
-        weight: 1.0,
-        supervise: None,
-        wrist_views: None,
-        mapping: None,
-        source_kind: None,
-        hand_closure: false,
     }
 }
 

@@ -345,18 +345,7 @@ impl Plan {
         if path.exists() {
             return Ok(());
         }
-        let entries: Vec<DataEntry> = datasets
-            .iter()
-            .map(|p| DataEntry {
-                path: p.clone(),
-                weight: 1.0,
-                supervise: None,
-                wrist_views: None,
-                mapping: None,
-                source_kind: None,
-                hand_closure: false,
-            })
-            .collect();
+        let entries: Vec<DataEntry> = datasets.iter().map(DataEntry::new).collect();
         let refs: Vec<&DataEntry> = entries.iter().collect();
         let b = ProgressBar::new(0).with_style(
             ProgressStyle::with_template("statistics [{bar:30}] {pos}/{len} episodes")
