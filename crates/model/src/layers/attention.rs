@@ -22,7 +22,7 @@
 
 use candle_core::{DType, Device, Result, Tensor};
 
-use super::softmax_last_dim;
+use super::{matmul, softmax_last_dim};
 
 /// `softmax(q·kᵀ·scale + mask)·v` with grouped-query heads; see the module doc for shapes.
 pub fn scaled_dot_product_attention(
@@ -39,7 +39,7 @@ pub fn scaled_dot_product_attention(
     }
     let g = h / h_kv;
     let q = q.contiguous()?.reshape((b, h_kv, g * s_q, d))?;
-    let scores = (q.matmul(&k.t()?)? * scale)?;
+    let scores = (matmul(&q, &k.t()?)? * scale)?;
     let scores = match mask {
         Some(m) => {
             let m = m.to_dtype(scores.dtype())?.unsqueeze(1)?; // (b, 1, 1, s_q, s_k)
@@ -51,7 +51,7 @@ pub fn scaled_dot_product_attention(
         None => scores,
     };
     let probs = softmax_last_dim(&scores)?;
-    probs.matmul(&v.contiguous()?)?.reshape((b, h, s_q, d))
+    matmul(&probs, v)?.reshape((b, h, s_q, d))
 }
 
 /// Causal additive mask `(1, 1, s_q, past + s_q)`: query i sees keys `0..=past + i`.

@@ -17,6 +17,8 @@
 use candle_core::{Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
+use super::matmul;
+
 /// A linear layer whose parameters are named `weight` and `bias` like torch's `nn.Linear`.
 #[derive(Debug, Clone)]
 pub struct Linear {
@@ -54,7 +56,8 @@ impl Linear {
         let in_dim = dims[dims.len() - 1];
         let rows = x.elem_count() / in_dim.max(1);
         let x2 = x.reshape((rows, in_dim))?;
-        let mut y = x2.matmul(&self.weight.t()?)?;
+        // Wᵀ is a view: on the CPU our GEMM packs W directly (see `gemm`).
+        let mut y = matmul(&x2, &self.weight.t()?)?;
         if let Some(b) = &self.bias {
             y = y.broadcast_add(b)?;
         }

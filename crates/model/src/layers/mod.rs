@@ -6,6 +6,7 @@
 //! backward pass; untracked inference (weights loaded from safetensors) keeps the fused kernels.
 
 pub mod attention;
+pub mod gemm;
 pub mod linear;
 pub mod mlp;
 pub mod rms_norm;
@@ -13,6 +14,7 @@ pub mod rotary;
 pub mod softmax;
 
 pub use attention::{causal_mask, scaled_dot_product_attention};
+pub use gemm::matmul;
 pub use linear::Linear;
 pub use mlp::SwiGlu;
 pub use rms_norm::RmsNorm;

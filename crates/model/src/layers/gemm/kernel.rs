@@ -1,0 +1,441 @@
+//! The blocked f32 GEMM behind [`super::Gemm`]: packing, the AVX-512 micro-kernel, the cache
+//! blocking and the split over threads. All of this crate's `unsafe` for the GEMM lives here.
+//!
+//! Shapes: `a: (batch, m, k)`, `b: (batch, k, n)`, each an arbitrary strided view of an `f32`
+//! slice ([`MatRef`]) -> `c: (batch, m, n)`, a fresh row-major `Vec<f32>`.
+//!
+//! Loop nest (per batch element and per thread's share of the output), as in the BLIS design:
+//!
+//! ```text
+//! for jc in 0..n step NC            B block (KC × NC) stays in L2
+//!   for pc in 0..k step KC          pack B[pc.., jc..] into NR-column panels
+//!     for ic in 0..m step MC        pack A[ic.., pc..] into MR-row panels (A block in L2)
+//!       for jr in 0..NC step NR     one B micro-panel (KC × NR, 32 KiB) stays in L1
+//!         for ir in 0..MC step MR   micro-kernel: C[MR × NR] (+)= Ã[MR × KC] · B̃[KC × NR]
+//! ```
+//!
+//! Packing reads the operands through their strides, so a transposed weight (`x · Wᵀ`) or a
+//! transposed activation (`aᵀ · g` in a backward pass) is never materialised. Panels are zero
+//! padded to whole MR / NR, so the micro-kernel always runs full tiles and only its store is
+//! masked at the edges.
+
+use std::arch::x86_64::{
+    __m512, __mmask16, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_mask_storeu_ps,
+    _mm512_maskz_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_storeu_ps,
+};
+use std::cell::RefCell;
+use std::ops::Range;
+
+use super::GemmError;
+
+/// Rows of one micro-tile: 12 rows × 2 vectors = 24 accumulators of the 32 zmm registers, leaving
+/// room for the two B vectors and the broadcast A value.
+pub const MR: usize = 12;
+/// Columns of one micro-tile: two 16-lane f32 vectors.
+pub const NR: usize = 32;
+/// Depth of one packed block: a KC × NR B micro-panel is 32 KiB, inside the 48 KiB L1d.
+const KC_: usize = 256;
+/// Rows of one packed A block: MC × KC × 4 B = 240 KiB of the 2 MiB L2.
+const MC_: usize = 240;
+/// Columns of one packed B block: KC × NC × 4 B = 1 MiB of the 2 MiB L2.
+const NC_: usize = 1024;
+fn tune(name: &str, d: usize) -> usize { std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(d) }
+/// Below this many flops (2·batch·m·n·k) one thread does the whole product: waking a second
+/// thread costs a few microseconds.
+const PARALLEL_MIN_FLOPS: usize = 4_000_000;
+/// Batched products whose single GEMM is under this many flops are shared out by batch element
+/// rather than by splitting each product (attention over many small windows).
+const SPLIT_GEMM_MIN_FLOPS: usize = 32_000_000;
+
+/// The problem size: `batch` independent `(m × k) · (k × n)` products.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Dims {
+    pub batch: usize,
+    pub m: usize,
+    pub k: usize,
+    pub n: usize,
+}
+
+/// A read-only strided view of a `(batch, rows, cols)` operand inside `data`: element
+/// `(t, i, j)` is `data[offset + t·batch_stride + i·row_stride + j·col_stride]`.
+#[derive(Debug, Clone, Copy)]
+pub struct MatRef<'a> {
+    pub data: &'a [f32],
+    pub offset: usize,
+    pub batch_stride: usize,
+    pub row_stride: usize,
+    pub col_stride: usize,
+}
+
+impl MatRef<'_> {
+    /// The largest index this view reads for a `(batch, rows, cols)` shape, or `None` if empty.
+    fn last_index(&self, batch: usize, rows: usize, cols: usize) -> Option<usize> {
+        if batch == 0 || rows == 0 || cols == 0 {
+            return None;
+        }
+        Some(
+            self.offset
+                + (batch - 1) * self.batch_stride
+                + (rows - 1) * self.row_stride
+                + (cols - 1) * self.col_stride,
+        )
+    }
+
+    /// Element `(i, j)` of the matrix starting at `base` (a batch element's offset).
+    #[inline(always)]
+    fn at(&self, base: usize, i: usize, j: usize) -> f32 {
+        self.data[base + i * self.row_stride + j * self.col_stride]
+    }
+}
+
+/// Whether this CPU runs the AVX-512 kernel (checked once by the standard library, then cached).
+pub fn supported() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
+}
+
+/// One thread's share of the output: batch elements × rows × columns.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Part {
+    pub batches: Range<usize>,
+    pub rows: Range<usize>,
+    pub cols: Range<usize>,
+}
+
+/// Splits `dims` into at most `threads` disjoint parts of the output. Small products stay whole;
+/// batches of small products are shared by batch element; a large product is split along n
+/// (each thread packs only its own columns of B, the weight in `x · Wᵀ`) unless n is too narrow,
+/// then along m.
+pub fn plan(dims: Dims, threads: usize) -> Vec<Part> {
+    let Dims { batch, m, k, n } = dims;
+    let whole = Part { batches: 0..batch, rows: 0..m, cols: 0..n };
+    let gemm_flops = 2 * m * n * k;
+    if threads <= 1 || batch * gemm_flops < PARALLEL_MIN_FLOPS {
+        return vec![whole];
+    }
+    if batch >= threads && (gemm_flops < SPLIT_GEMM_MIN_FLOPS || batch % threads == 0) {
+        return split(batch, threads, 1)
+            .into_iter()
+            .map(|batches| Part { batches, rows: 0..m, cols: 0..n })
+            .collect();
+    }
+    let n_tiles = n.div_ceil(NR);
+    let m_tiles = m.div_ceil(MR);
+    if n_tiles >= 2 * threads || n_tiles >= m_tiles {
+        split(n, threads, NR)
+            .into_iter()
+            .map(|cols| Part { batches: 0..batch, rows: 0..m, cols })
+            .collect()
+    } else {
+        split(m, threads, MR)
+            .into_iter()
+            .map(|rows| Part { batches: 0..batch, rows, cols: 0..n })
+            .collect()
+    }
+}
+
+/// `0..len` in at most `parts` contiguous ranges whose starts are multiples of `align`, as even
+/// as the alignment allows; empty ranges are dropped.
+fn split(len: usize, parts: usize, align: usize) -> Vec<Range<usize>> {
+    let units = len.div_ceil(align);
+    let parts = parts.min(units).max(1);
+    (0..parts)
+        .map(|p| {
+            let start = (units * p / parts * align).min(len);
+            let end = (units * (p + 1) / parts * align).min(len);
+            start..end
+        })
+        .filter(|r| !r.is_empty())
+        .collect()
+}
+
+/// `c = a · b` for every batch element, shared over `threads` threads of rayon's pool.
+///
+/// Checks that the views stay inside their slices and that the CPU has AVX-512F, so the
+/// unchecked loads below are sound.
+pub fn gemm(dims: Dims, a: MatRef, b: MatRef, threads: usize) -> Result<Vec<f32>, GemmError> {
+    if !supported() {
+        return Err(GemmError::Unsupported { reason: "this CPU has no AVX-512F" });
+    }
+    for (name, view, rows, cols) in [("a", &a, dims.m, dims.k), ("b", &b, dims.k, dims.n)] {
+        if let Some(last) = view.last_index(dims.batch, rows, cols)
+            && last >= view.data.len()
+        {
+            return Err(GemmError::OutOfBounds { operand: name, index: last, len: view.data.len() });
+        }
+    }
+    let len = dims.batch * dims.m * dims.n;
+    let mut c = vec![0f32; len];
+    if len == 0 || dims.k == 0 {
+        return Ok(c);
+    }
+    let parts = plan(dims, threads);
+    let out = OutPtr(c.as_mut_ptr());
+    let run = |part: &Part| {
+        // SAFETY: `c` holds batch·m·n elements and outlives the scope below; the parts from `plan`
+        // are disjoint, so no two threads write the same element; the views were bounds-checked
+        // above and AVX-512F was detected.
+        unsafe { run_part(dims, &a, &b, out, part) }
+    };
+    match parts.as_slice() {
+        [one] => run(one),
+        [first, rest @ ..] => rayon::scope(|s| {
+            for part in rest {
+                s.spawn(move |_| run(part));
+            }
+            run(first);
+        }),
+        [] => {}
+    }
+    Ok(c)
+}
+
+/// The output pointer shared by the threads of one product; each writes only its own [`Part`].
+#[derive(Clone, Copy)]
+struct OutPtr(*mut f32);
+// SAFETY: the pointer is only dereferenced inside `run_part`, on disjoint parts of one buffer that
+// outlives the rayon scope, so sending and sharing it between threads cannot cause a data race.
+unsafe impl Send for OutPtr {}
+unsafe impl Sync for OutPtr {}
+
+thread_local! {
+    /// Packing buffers reused by each thread across calls: (A block, B block).
+    static PACK: RefCell<(AlignedBuf, AlignedBuf)> = const { RefCell::new((AlignedBuf::new(), AlignedBuf::new())) };
+}
+
+/// A growable f32 buffer whose working slice starts on a 64-byte (cache-line) boundary, so every
+/// packed row of a panel is one or two whole cache lines.
+struct AlignedBuf {
+    raw: Vec<f32>,
+}
+
+impl AlignedBuf {
+    const fn new() -> Self {
+        Self { raw: Vec::new() }
+    }
+
+    /// A zero-initialised-once, 64-byte-aligned slice of `len` elements (contents unspecified).
+    fn get(&mut self, len: usize) -> &mut [f32] {
+        const LANES: usize = 16;
+        if self.raw.len() < len + LANES {
+            self.raw = vec![0f32; len + LANES];
+        }
+        let skip = self.raw.as_ptr().align_offset(64).min(LANES);
+        &mut self.raw[skip..skip + len]
+    }
+}
+
+/// Runs one part of the product on the calling thread.
+///
+/// # Safety
+/// - the CPU supports AVX-512F;
+/// - `a` and `b` were bounds-checked for `dims` (every element they address is inside the slice);
+/// - `c` points to `dims.batch · dims.m · dims.n` writable f32 (row-major `(batch, m, n)`), and no
+///   other thread reads or writes the elements of `part` while this runs.
+unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, c: OutPtr, part: &Part) {
+    let Dims { m, k, n, .. } = dims;
+    let (KC, MC, NC) = (tune("KC", KC_), tune("MC", MC_), tune("NC", NC_));
+    PACK.with_borrow_mut(|(abuf, bbuf)| {
+        let kc_max = k.min(KC);
+        let a_pack = abuf.get(MC.min(part.rows.len()).div_ceil(MR) * MR * kc_max);
+        let b_pack = bbuf.get(NC.min(part.cols.len()).div_ceil(NR) * NR * kc_max);
+        for t in part.batches.clone() {
+            let a_base = a.offset + t * a.batch_stride;
+            let b_base = b.offset + t * b.batch_stride;
+            let c_batch = t * m * n;
+            for jc in part.cols.clone().step_by(NC) {
+                let nc = NC.min(part.cols.end - jc);
+                for pc in (0..k).step_by(KC) {
+                    let kc = KC.min(k - pc);
+                    pack_b(b_pack, b, b_base, pc, kc, jc, nc);
+                    for ic in part.rows.clone().step_by(MC) {
+                        let mc = MC.min(part.rows.end - ic);
+                        pack_a(a_pack, a, a_base, ic, mc, pc, kc);
+                        for jr in (0..nc).step_by(NR) {
+                            let nr = NR.min(nc - jr);
+                            let b_panel = &b_pack[jr * kc..(jr + NR) * kc];
+                            for ir in (0..mc).step_by(MR) {
+                                let mr = MR.min(mc - ir);
+                                let a_panel = &a_pack[ir * kc..(ir + MR) * kc];
+                                let tile = c_batch + (ic + ir) * n + jc + jr;
+                                // SAFETY: AVX-512F is present (caller); the panels hold kc·MR and
+                                // kc·NR elements (sliced just above); the tile's mr rows of nr
+                                // elements with row stride n lie inside row-major c (ic + ir + mr
+                                // ≤ m, jc + jr + nr ≤ n) and inside this part, which no other
+                                // thread touches (caller).
+                                unsafe {
+                                    micro_kernel(
+                                        kc,
+                                        a_panel.as_ptr(),
+                                        b_panel.as_ptr(),
+                                        c.0.add(tile),
+                                        n,
+                                        mr,
+                                        nr,
+                                        pc > 0,
+                                    )
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    })
+}
+
+/// Packs rows `i0..i0 + mc`, depth `p0..p0 + kc` of A into MR-row panels: panel `r` holds, for
+/// each depth `p`, the MR values `a[i0 + r·MR + i][p0 + p]`, zero past the last row.
+fn pack_a(dst: &mut [f32], a: &MatRef, base: usize, i0: usize, mc: usize, p0: usize, kc: usize) {
+    for (r, panel) in dst.chunks_exact_mut(MR * kc).take(mc.div_ceil(MR)).enumerate() {
+        let row0 = i0 + r * MR;
+        let rows = MR.min(mc - r * MR);
+        if a.col_stride == 1 {
+            // Row-major A (activations): read each row's run of kc contiguous values.
+            for i in 0..rows {
+                let start = base + (row0 + i) * a.row_stride + p0;
+                for (p, &v) in a.data[start..start + kc].iter().enumerate() {
+                    panel[p * MR + i] = v;
+                }
+            }
+        } else if a.row_stride == 1 && rows == MR {
+            // Column-major A (a transposed activation): each depth is MR contiguous values.
+            for p in 0..kc {
+                let start = base + (p0 + p) * a.col_stride + row0;
+                panel[p * MR..(p + 1) * MR].copy_from_slice(&a.data[start..start + MR]);
+            }
+        } else {
+            for p in 0..kc {
+                for i in 0..rows {
+                    panel[p * MR + i] = a.at(base, row0 + i, p0 + p);
+                }
+            }
+        }
+        if rows < MR {
+            for p in 0..kc {
+                panel[p * MR + rows..(p + 1) * MR].fill(0.0);
+            }
+        }
+    }
+}
+
+/// Packs depth `p0..p0 + kc`, columns `j0..j0 + nc` of B into NR-column panels: panel `r` holds,
+/// for each depth `p`, the NR values `b[p0 + p][j0 + r·NR + j]`, zero past the last column.
+fn pack_b(dst: &mut [f32], b: &MatRef, base: usize, p0: usize, kc: usize, j0: usize, nc: usize) {
+    for (r, panel) in dst.chunks_exact_mut(NR * kc).take(nc.div_ceil(NR)).enumerate() {
+        let col0 = j0 + r * NR;
+        let cols = NR.min(nc - r * NR);
+        if b.col_stride == 1 {
+            // Row-major B: each depth is a run of contiguous values.
+            for p in 0..kc {
+                let start = base + (p0 + p) * b.row_stride + col0;
+                panel[p * NR..p * NR + cols].copy_from_slice(&b.data[start..start + cols]);
+            }
+        } else if b.row_stride == 1 {
+            // B = Wᵀ of a row-major weight W (out, in): column j of B is row j of W, contiguous.
+            for j in 0..cols {
+                let start = base + (col0 + j) * b.col_stride + p0;
+                for (p, &v) in b.data[start..start + kc].iter().enumerate() {
+                    panel[p * NR + j] = v;
+                }
+            }
+        } else {
+            for p in 0..kc {
+                for j in 0..cols {
+                    panel[p * NR + j] = b.at(base, p0 + p, col0 + j);
+                }
+            }
+        }
+        if cols < NR {
+            for p in 0..kc {
+                panel[p * NR + cols..(p + 1) * NR].fill(0.0);
+            }
+        }
+    }
+}
+
+/// The lane mask selecting the first `count` (≤ 16) lanes.
+#[inline(always)]
+fn lanes(count: usize) -> __mmask16 {
+    if count >= 16 { u16::MAX } else { (1u16 << count) - 1 }
+}
+
+/// `C[mr × nr] = Ã · B̃` (or `+=` when `accumulate`) for one MR × NR tile.
+///
+/// # Safety
+/// - the CPU supports AVX-512F;
+/// - `a` points to `kc · MR` readable f32 (an A panel) and `b` to `kc · NR` readable f32 (a B panel);
+/// - `mr ≤ MR`, `nr ≤ NR`, and `c` points to `mr` rows of `nr` writable f32 with row stride `ldc`
+///   that no other thread accesses during the call.
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn micro_kernel(
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    c: *mut f32,
+    ldc: usize,
+    mr: usize,
+    nr: usize,
+    accumulate: bool,
+) {
+    let mut acc: [[__m512; 2]; MR] = [[_mm512_setzero_ps(); 2]; MR];
+    for p in 0..kc {
+        // SAFETY: p < kc, so both loads stay inside the panels (first invariant on a and b).
+        let (b0, b1) = unsafe { (_mm512_loadu_ps(b.add(p * NR)), _mm512_loadu_ps(b.add(p * NR + 16))) };
+        for (i, row) in acc.iter_mut().enumerate() {
+            // SAFETY: p·MR + i < kc·MR.
+            let av = _mm512_set1_ps(unsafe { *a.add(p * MR + i) });
+            row[0] = _mm512_fmadd_ps(av, b0, row[0]);
+            row[1] = _mm512_fmadd_ps(av, b1, row[1]);
+        }
+    }
+    let (m0, m1) = (lanes(nr), lanes(nr.saturating_sub(16)));
+    for (i, row) in acc.iter().enumerate().take(mr) {
+        // SAFETY: i < mr, so the row lies inside the tile; full stores only when nr = NR, masked
+        // stores (and loads) touch only the first nr elements of the row.
+        unsafe {
+            let dst = c.add(i * ldc);
+            if nr == NR {
+                let (mut v0, mut v1) = (row[0], row[1]);
+                if accumulate {
+                    v0 = _mm512_add_ps(v0, _mm512_loadu_ps(dst));
+                    v1 = _mm512_add_ps(v1, _mm512_loadu_ps(dst.add(16)));
+                }
+                _mm512_storeu_ps(dst, v0);
+                _mm512_storeu_ps(dst.add(16), v1);
+            } else {
+                let (mut v0, mut v1) = (row[0], row[1]);
+                if accumulate {
+                    v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, dst));
+                    v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, dst.add(16)));
+                }
+                _mm512_mask_storeu_ps(dst, m0, v0);
+                _mm512_mask_storeu_ps(dst.add(16), m1, v1);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn split_covers_the_range_with_aligned_starts() {
+        assert_eq!(split(100, 2, 32), vec![0..64, 64..100]);
+        assert_eq!(split(10, 4, 32), vec![0..10]);
+        assert_eq!(split(7, 3, 1), vec![0..2, 2..4, 4..7]);
+    }
+
+    #[test]
+    fn plan_keeps_small_products_whole_and_splits_large_ones_once() {
+        let small = Dims { batch: 1, m: 8, k: 8, n: 8 };
+        assert_eq!(plan(small, 2).len(), 1);
+        let linear = Dims { batch: 1, m: 226, k: 2048, n: 2048 };
+        assert_eq!(plan(linear, 2)[1].cols, 1024..2048);
+        let tall = Dims { batch: 1, m: 4096, k: 256, n: 40 };
+        assert_eq!(plan(tall, 2)[1].rows, 2052..4096);
+        let windows = Dims { batch: 48, m: 64, k: 80, n: 64 };
+        assert_eq!(plan(windows, 2)[1].batches, 24..48);
+    }
+}

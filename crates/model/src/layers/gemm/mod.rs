@@ -1,0 +1,218 @@
+//! Our own f32 matrix product for the CPU, as a differentiable candle op, used by [`super::Linear`]
+//! and attention.
+//!
+//! Shapes: `a: (..., m, k)`, `b: (..., k, n)` with equal leading dimensions -> `(..., m, n)`, like
+//! `Tensor::matmul`. Operands may be transposed or strided views (`x · Wᵀ` packs `W` directly);
+//! leading dimensions that cannot be folded into one batch stride are made contiguous first.
+//!
+//! candle 0.11.1's CPU matmul (the `gemm` crate) reaches 62–91 GFLOPS on the 2-core AVX-512 machines
+//! where PyTorch's MKL reaches 219–259, and its `mkl` feature needs a download. [`matmul`] runs the
+//! AVX-512 kernel of [`kernel`] when the tensors are f32 on the CPU and the CPU has AVX-512F, and
+//! candle's matmul otherwise (CUDA, other dtypes, other CPUs, products with fewer than
+//! [`MIN_ROWS`] rows). `BRIDGEVLA_GEMM=candle` in the environment switches our kernel off, for
+//! benchmarking one against the other in the same build.
+//!
+//! The op records its backward pass (`∂a = g · bᵀ`, `∂b = aᵀ · g`, through [`matmul`] again), so
+//! tracked training graphs use it as well as untracked inference.
+//!
+//! ```
+//! use bridgevla_model::layers::gemm::matmul;
+//! use candle_core::{Device, Tensor};
+//! let a = Tensor::new(&[[1f32, 2.], [3., 4.]], &Device::Cpu)?;
+//! let w = Tensor::new(&[[1f32, 0.], [1., -1.], [2., 1.]], &Device::Cpu)?; // (out 3, in 2)
+//! let y = matmul(&a, &w.t()?)?; // a · wᵀ without copying wᵀ
+//! assert_eq!(y.to_vec2::<f32>()?, vec![vec![1., -1., 4.], vec![3., -1., 10.]]);
+//! # Ok::<(), candle_core::Error>(())
+//! ```
+
+#[cfg(target_arch = "x86_64")]
+pub mod kernel;
+
+use std::sync::OnceLock;
+
+use candle_core::backend::BackendStorage;
+use candle_core::{CpuStorage, DType, Layout, Shape, Tensor};
+
+/// Products with fewer rows than this go to candle's matmul: the kernel computes whole MR-row
+/// tiles, so a 1-row product (a decoding step) would waste most of each tile.
+pub const MIN_ROWS: usize = 4;
+
+/// What can go wrong inside the GEMM op (reported through candle's error type).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum GemmError {
+    #[error("gemm: {reason}")]
+    Unsupported { reason: &'static str },
+    #[error("gemm: expected f32 operands, got {lhs:?} and {rhs:?}")]
+    DType { lhs: DType, rhs: DType },
+    #[error("gemm: cannot multiply {lhs:?} by {rhs:?} (expected (..., m, k) · (..., k, n))")]
+    Shape { lhs: Vec<usize>, rhs: Vec<usize> },
+    #[error("gemm: operand {operand} of shape {dims:?} has leading dimensions with strides {strides:?} that do not fold into one batch stride")]
+    Strides { operand: &'static str, dims: Vec<usize>, strides: Vec<usize> },
+    #[error("gemm: operand {operand} reads index {index} of a {len}-element buffer")]
+    OutOfBounds { operand: &'static str, index: usize, len: usize },
+}
+
+impl From<GemmError> for candle_core::Error {
+    fn from(e: GemmError) -> Self {
+        candle_core::Error::wrap(e)
+    }
+}
+
+/// Whether [`matmul`] may use our kernel on this machine: an x86-64 CPU with AVX-512F, and
+/// `BRIDGEVLA_GEMM` not set to `candle`.
+pub fn available() -> bool {
+    static AVAILABLE: OnceLock<bool> = OnceLock::new();
+    *AVAILABLE.get_or_init(|| {
+        let switched_off = std::env::var("BRIDGEVLA_GEMM").is_ok_and(|v| v.eq_ignore_ascii_case("candle"));
+        !switched_off && cpu_supported()
+    })
+}
+
+#[cfg(target_arch = "x86_64")]
+fn cpu_supported() -> bool {
+    kernel::supported()
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+fn cpu_supported() -> bool {
+    false
+}
+
+/// `a · b` over the last two dimensions (see the module doc): our kernel where it applies, else
+/// candle's `Tensor::matmul`.
+pub fn matmul(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    if !uses_kernel(a, b) {
+        return a.matmul(b);
+    }
+    let a = foldable(a)?;
+    let b = foldable(b)?;
+    // Records the backward pass only when an operand is tracked.
+    a.apply_op2(&b, Gemm)
+}
+
+/// True when [`matmul`] would run our kernel for these operands.
+pub fn uses_kernel(a: &Tensor, b: &Tensor) -> bool {
+    let (ad, bd) = (a.dims(), b.dims());
+    available()
+        && a.device().is_cpu()
+        && b.device().is_cpu()
+        && a.dtype() == DType::F32
+        && b.dtype() == DType::F32
+        && ad.len() >= 2
+        && ad.len() == bd.len()
+        && ad[ad.len() - 2] >= MIN_ROWS
+}
+
+/// `t` itself when its leading dimensions fold into one batch stride, else a contiguous copy.
+fn foldable(t: &Tensor) -> candle_core::Result<Tensor> {
+    if batch_stride(t.dims(), t.stride()).is_some() { Ok(t.clone()) } else { t.contiguous() }
+}
+
+/// The single stride of the folded leading dimensions of a `(..., rows, cols)` view, if they fold
+/// (each leading stride is the next one times its size; size-1 dimensions are free).
+fn batch_stride(dims: &[usize], strides: &[usize]) -> Option<usize> {
+    let lead = dims.len().checked_sub(2)?;
+    let mut folded: Option<(usize, usize)> = None; // (stride of the innermost kept dim, elements below it)
+    for d in (0..lead).rev() {
+        if dims[d] == 1 {
+            continue;
+        }
+        folded = match folded {
+            None => Some((strides[d], dims[d])),
+            Some((s, count)) if strides[d] == s * count => Some((s, count * dims[d])),
+            Some(_) => return None,
+        };
+    }
+    Some(folded.map_or(0, |(s, _)| s))
+}
+
+/// The GEMM as a candle op with a backward pass; see the module doc.
+#[derive(Debug, Clone, Copy)]
+pub struct Gemm;
+
+impl Gemm {
+    #[cfg(target_arch = "x86_64")]
+    fn run(a: &[f32], la: &Layout, b: &[f32], lb: &Layout) -> Result<(Vec<f32>, Shape), GemmError> {
+        let (ad, bd) = (la.dims(), lb.dims());
+        let shape_err = || GemmError::Shape { lhs: ad.to_vec(), rhs: bd.to_vec() };
+        let r = ad.len();
+        if r < 2 || bd.len() != r || ad[..r - 2] != bd[..r - 2] || ad[r - 1] != bd[r - 2] {
+            return Err(shape_err());
+        }
+        let (m, k, n) = (ad[r - 2], ad[r - 1], bd[r - 1]);
+        let batch = ad[..r - 2].iter().product();
+        let view = |operand, data, l: &Layout| -> Result<kernel::MatRef, GemmError> {
+            let (dims, strides) = (l.dims(), l.stride());
+            let batch_stride = batch_stride(dims, strides).ok_or_else(|| GemmError::Strides {
+                operand,
+                dims: dims.to_vec(),
+                strides: strides.to_vec(),
+            })?;
+            Ok(kernel::MatRef {
+                data,
+                offset: l.start_offset(),
+                batch_stride,
+                row_stride: strides[r - 2],
+                col_stride: strides[r - 1],
+            })
+        };
+        let dims = kernel::Dims { batch, m, k, n };
+        let c = kernel::gemm(dims, view("a", a, la)?, view("b", b, lb)?, rayon::current_num_threads())?;
+        let mut out = ad.to_vec();
+        out[r - 1] = n;
+        Ok((c, Shape::from(out)))
+    }
+
+    #[cfg(not(target_arch = "x86_64"))]
+    fn run(_: &[f32], _: &Layout, _: &[f32], _: &Layout) -> Result<(Vec<f32>, Shape), GemmError> {
+        Err(GemmError::Unsupported { reason: "the kernel is x86-64 only" })
+    }
+}
+
+impl candle_core::CustomOp2 for Gemm {
+    fn name(&self) -> &'static str {
+        "bridgevla-gemm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (CpuStorage::F32(a), CpuStorage::F32(b)) = (s1, s2) else {
+            return Err(GemmError::DType { lhs: s1.dtype(), rhs: s2.dtype() }.into());
+        };
+        let (c, shape) = Self::run(a, l1, b, l2)?;
+        Ok((CpuStorage::F32(c), shape))
+    }
+
+    /// `∂a = g · bᵀ`, `∂b = aᵀ · g`, both through [`matmul`] on transposed views (no copies).
+    fn bwd(
+        &self,
+        a: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+        let grad_a = matmul(grad, &b.t()?)?;
+        let grad_b = matmul(&a.t()?, grad)?;
+        Ok((Some(grad_a), Some(grad_b)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::batch_stride;
+
+    #[test]
+    fn leading_dimensions_fold_when_their_strides_chain() {
+        assert_eq!(batch_stride(&[4, 5], &[5, 1]), Some(0));
+        assert_eq!(batch_stride(&[2, 3, 4, 5], &[60, 20, 5, 1]), Some(20));
+        // A transposed (b, h, d, s) view of a contiguous (b, h, s, d) tensor still folds.
+        assert_eq!(batch_stride(&[2, 3, 5, 4], &[60, 20, 1, 5]), Some(20));
+        assert_eq!(batch_stride(&[2, 1, 4, 5], &[20, 7, 5, 1]), Some(20));
+        assert_eq!(batch_stride(&[3, 2, 4, 5], &[20, 60, 5, 1]), None);
+    }
+}
