@@ -9,10 +9,14 @@ use candle_core::{D, DType, Device, IndexOp, Tensor, Var};
 
 /// Deterministic values in [-1, 1) (a 64-bit LCG), so failures reproduce.
 fn values(n: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    let mut s = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
     (0..n)
         .map(|_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0) as f32
         })
         .collect()
@@ -28,13 +32,27 @@ fn reference(a: &Tensor, b: &Tensor) -> Vec<f64> {
     let r = ad.len();
     let (m, k, n) = (ad[r - 2], ad[r - 1], bd[r - 1]);
     let batch: usize = ad[..r - 2].iter().product();
-    let av = a.flatten_all().unwrap().to_dtype(DType::F64).unwrap().to_vec1::<f64>().unwrap();
-    let bv = b.flatten_all().unwrap().to_dtype(DType::F64).unwrap().to_vec1::<f64>().unwrap();
+    let av = a
+        .flatten_all()
+        .unwrap()
+        .to_dtype(DType::F64)
+        .unwrap()
+        .to_vec1::<f64>()
+        .unwrap();
+    let bv = b
+        .flatten_all()
+        .unwrap()
+        .to_dtype(DType::F64)
+        .unwrap()
+        .to_vec1::<f64>()
+        .unwrap();
     let mut c = vec![0f64; batch * m * n];
     for t in 0..batch {
         for i in 0..m {
             for j in 0..n {
-                c[(t * m + i) * n + j] = (0..k).map(|p| av[(t * m + i) * k + p] * bv[(t * k + p) * n + j]).sum();
+                c[(t * m + i) * n + j] = (0..k)
+                    .map(|p| av[(t * m + i) * k + p] * bv[(t * k + p) * n + j])
+                    .sum();
             }
         }
     }
@@ -43,7 +61,13 @@ fn reference(a: &Tensor, b: &Tensor) -> Vec<f64> {
 
 /// max|Δ| / max|reference| (SPEC §10's parity measure); 0 for an all-zero reference and output.
 fn rel_err(got: &Tensor, want: &[f64]) -> f64 {
-    let got = got.flatten_all().unwrap().to_dtype(DType::F64).unwrap().to_vec1::<f64>().unwrap();
+    let got = got
+        .flatten_all()
+        .unwrap()
+        .to_dtype(DType::F64)
+        .unwrap()
+        .to_vec1::<f64>()
+        .unwrap();
     assert_eq!(got.len(), want.len(), "element count");
     let scale = want.iter().fold(0f64, |s, v| s.max(v.abs()));
     let diff = got.iter().zip(want).fold(0f64, |s, (g, w)| s.max((g - w).abs()));
@@ -60,23 +84,41 @@ fn op(a: &Tensor, b: &Tensor) -> Tensor {
 fn layouts(rows: usize, cols: usize, seed: u64) -> Vec<(&'static str, Tensor)> {
     let base = tensor(&[rows, cols], seed);
     let transposed = base.t().unwrap().contiguous().unwrap().t().unwrap();
-    let wide = Tensor::cat(&[&tensor(&[rows, 3], seed + 1), &base, &tensor(&[rows, 2], seed + 2)], 1)
-        .unwrap()
-        .narrow(1, 3, cols)
-        .unwrap();
+    let wide = Tensor::cat(
+        &[
+            &tensor(&[rows, 3], seed + 1),
+            &base,
+            &tensor(&[rows, 2], seed + 2),
+        ],
+        1,
+    )
+    .unwrap()
+    .narrow(1, 3, cols)
+    .unwrap();
     // (cols, rows, 2) with `base` in channel 1, then (rows, cols): strides (2, 2·rows).
-    let interleaved = Tensor::stack(&[&tensor(&[cols, rows], seed + 3), &base.t().unwrap().contiguous().unwrap()], 2)
-        .unwrap()
-        .narrow(2, 1, 1)
-        .unwrap()
-        .squeeze(2)
-        .unwrap()
-        .t()
-        .unwrap();
+    let interleaved = Tensor::stack(
+        &[
+            &tensor(&[cols, rows], seed + 3),
+            &base.t().unwrap().contiguous().unwrap(),
+        ],
+        2,
+    )
+    .unwrap()
+    .narrow(2, 1, 1)
+    .unwrap()
+    .squeeze(2)
+    .unwrap()
+    .t()
+    .unwrap();
     if rows > 1 && cols > 1 {
         assert!(!transposed.is_contiguous() && !wide.is_contiguous() && !interleaved.is_contiguous());
     }
-    vec![("contiguous", base), ("transposed", transposed), ("column slice", wide), ("no unit stride", interleaved)]
+    vec![
+        ("contiguous", base),
+        ("transposed", transposed),
+        ("column slice", wide),
+        ("no unit stride", interleaved),
+    ]
 }
 
 #[test]
@@ -129,7 +171,11 @@ fn gemm_handles_batches_broadcast_and_unfoldable_leading_dimensions() {
     assert!(rel_err(&matmul(&p, &k).unwrap(), &want) <= 1e-5);
     // A weight broadcast over the batch (stride 0) is read in place.
     let x = tensor(&[4, 9, 16], 4);
-    let w = tensor(&[16, 5], 5).unsqueeze(0).unwrap().broadcast_as((4, 16, 5)).unwrap();
+    let w = tensor(&[16, 5], 5)
+        .unsqueeze(0)
+        .unwrap()
+        .broadcast_as((4, 16, 5))
+        .unwrap();
     let want = reference(&x, &w.contiguous().unwrap());
     assert!(rel_err(&op(&x, &w), &want) <= 1e-5);
 }
@@ -139,10 +185,24 @@ fn empty_and_zero_depth_products() {
     if !gemm::available() {
         return;
     }
-    let zero_k = op(&Tensor::zeros((5, 0), DType::F32, &Device::Cpu).unwrap(), &Tensor::zeros((0, 4), DType::F32, &Device::Cpu).unwrap());
+    let zero_k = op(
+        &Tensor::zeros((5, 0), DType::F32, &Device::Cpu).unwrap(),
+        &Tensor::zeros((0, 4), DType::F32, &Device::Cpu).unwrap(),
+    );
     assert_eq!(zero_k.dims(), &[5, 4]);
-    assert!(zero_k.flatten_all().unwrap().to_vec1::<f32>().unwrap().iter().all(|&v| v == 0.0));
-    let no_rows = op(&Tensor::zeros((0, 3), DType::F32, &Device::Cpu).unwrap(), &tensor(&[3, 4], 1));
+    assert!(
+        zero_k
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .all(|&v| v == 0.0)
+    );
+    let no_rows = op(
+        &Tensor::zeros((0, 3), DType::F32, &Device::Cpu).unwrap(),
+        &tensor(&[3, 4], 1),
+    );
     assert_eq!(no_rows.dims(), &[0, 4]);
 }
 
@@ -159,12 +219,24 @@ fn every_thread_split_gives_bit_identical_results() {
         let a = values(batch * m * k, 7);
         let b = values(batch * k * n, 8);
         let dims = Dims { batch, m, k, n };
-        let view = |data, rows: usize, cols: usize| MatRef { data, offset: 0, batch_stride: rows * cols, row_stride: cols, col_stride: 1 };
+        let view = |data, rows: usize, cols: usize| MatRef {
+            data,
+            offset: 0,
+            batch_stride: rows * cols,
+            row_stride: cols,
+            col_stride: 1,
+        };
         let single = run(dims, view(&a, m, k), view(&b, k, n), 1).unwrap();
         for threads in [2, 3, 4] {
-            assert!(plan(dims, threads).len() > 1, "{dims:?} should split over {threads} threads");
+            assert!(
+                plan(dims, threads).len() > 1,
+                "{dims:?} should split over {threads} threads"
+            );
             let split = run(dims, view(&a, m, k), view(&b, k, n), threads).unwrap();
-            assert!(single == split, "{dims:?} over {threads} threads differs from one thread");
+            assert!(
+                single == split,
+                "{dims:?} over {threads} threads differs from one thread"
+            );
         }
         let at = Tensor::from_vec(a.clone(), (batch, m, k), &Device::Cpu).unwrap();
         let bt = Tensor::from_vec(b.clone(), (batch, k, n), &Device::Cpu).unwrap();
@@ -181,9 +253,33 @@ fn views_outside_their_buffer_are_refused() {
         return;
     }
     let data = vec![0f32; 10];
-    let a = MatRef { data: &data, offset: 0, batch_stride: 0, row_stride: 4, col_stride: 1 };
-    let err = run(Dims { batch: 1, m: 3, k: 4, n: 1 }, a, a, 1).unwrap_err();
-    assert_eq!(err, gemm::GemmError::OutOfBounds { operand: "a", index: 11, len: 10 });
+    let a = MatRef {
+        data: &data,
+        offset: 0,
+        batch_stride: 0,
+        row_stride: 4,
+        col_stride: 1,
+    };
+    let err = run(
+        Dims {
+            batch: 1,
+            m: 3,
+            k: 4,
+            n: 1,
+        },
+        a,
+        a,
+        1,
+    )
+    .unwrap_err();
+    assert_eq!(
+        err,
+        gemm::GemmError::OutOfBounds {
+            operand: "a",
+            index: 11,
+            len: 10
+        }
+    );
 }
 
 /// Gradients of `Σ matmul(a, b) ⊙ r` for a and b.
@@ -213,7 +309,13 @@ fn backward_matches_candle_the_exact_gradients_and_finite_differences() {
         let want_a = reference(&r, &b.t().unwrap().contiguous().unwrap());
         let want_b = reference(&a.t().unwrap().contiguous().unwrap(), &r);
         for (name, got, candle, want) in [("a", &ga, &ca, &want_a), ("b", &gb, &cb, &want_b)] {
-            let candle = candle.flatten_all().unwrap().to_dtype(DType::F64).unwrap().to_vec1::<f64>().unwrap();
+            let candle = candle
+                .flatten_all()
+                .unwrap()
+                .to_dtype(DType::F64)
+                .unwrap()
+                .to_vec1::<f64>()
+                .unwrap();
             let vs_candle = rel_err(got, &candle);
             let exact = rel_err(got, want);
             assert!(vs_candle <= 1e-5, "∂{name} vs candle's matmul: {vs_candle:e}");
@@ -222,7 +324,14 @@ fn backward_matches_candle_the_exact_gradients_and_finite_differences() {
         // Central differences at every element. The loss is linear in each input, so a large step
         // has no truncation error and the f32 rounding of the loss stays small against it.
         let loss = |a: &Tensor, b: &Tensor| -> f64 {
-            (matmul(a, b).unwrap() * &r).unwrap().to_dtype(DType::F64).unwrap().sum_all().unwrap().to_scalar::<f64>().unwrap()
+            (matmul(a, b).unwrap() * &r)
+                .unwrap()
+                .to_dtype(DType::F64)
+                .unwrap()
+                .sum_all()
+                .unwrap()
+                .to_scalar::<f64>()
+                .unwrap()
         };
         let h = 0.5f32;
         for (which, x, g) in [(0, &a, &ga), (1, &b, &gb)] {
@@ -241,7 +350,11 @@ fn backward_matches_candle_the_exact_gradients_and_finite_differences() {
                     (loss(&a, &bump(h)), loss(&a, &bump(-h)))
                 };
                 let fd = (plus - minus) / (2.0 * h as f64);
-                assert!((fd - g[e] as f64).abs() <= 1e-4 * scale, "input {which}, element {e}: fd {fd} vs {}", g[e]);
+                assert!(
+                    (fd - g[e] as f64).abs() <= 1e-4 * scale,
+                    "input {which}, element {e}: fd {fd} vs {}",
+                    g[e]
+                );
             }
         }
     }
@@ -258,12 +371,34 @@ fn linear_gradients_through_the_op_match_candles_matmul() {
     let xv = Var::from_tensor(&x).unwrap();
     let lin = Linear::from_weights(w.as_tensor().clone(), Some(bias.as_tensor().clone()));
     let r = tensor(&[2, 9, 40], 4);
-    let ours = (lin.forward(xv.as_tensor()).unwrap() * &r).unwrap().sum_all().unwrap().backward().unwrap();
-    let plain = xv.as_tensor().reshape((18, 24)).unwrap().matmul(&w.as_tensor().t().unwrap()).unwrap();
-    let plain = plain.broadcast_add(bias.as_tensor()).unwrap().reshape((2, 9, 40)).unwrap();
+    let ours = (lin.forward(xv.as_tensor()).unwrap() * &r)
+        .unwrap()
+        .sum_all()
+        .unwrap()
+        .backward()
+        .unwrap();
+    let plain = xv
+        .as_tensor()
+        .reshape((18, 24))
+        .unwrap()
+        .matmul(&w.as_tensor().t().unwrap())
+        .unwrap();
+    let plain = plain
+        .broadcast_add(bias.as_tensor())
+        .unwrap()
+        .reshape((2, 9, 40))
+        .unwrap();
     let theirs = (plain * &r).unwrap().sum_all().unwrap().backward().unwrap();
     for v in [&xv, &w, &bias] {
-        let want = theirs.get(v).unwrap().flatten_all().unwrap().to_dtype(DType::F64).unwrap().to_vec1::<f64>().unwrap();
+        let want = theirs
+            .get(v)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_dtype(DType::F64)
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap();
         assert!(rel_err(ours.get(v).unwrap(), &want) <= 1e-5);
     }
 }
@@ -273,14 +408,36 @@ fn other_dtypes_short_products_and_bad_shapes_route_or_fail_clearly() {
     let a64 = tensor(&[8, 5], 1).to_dtype(DType::F64).unwrap();
     let b64 = tensor(&[5, 3], 2).to_dtype(DType::F64).unwrap();
     assert!(!gemm::uses_kernel(&a64, &b64), "f64 keeps candle's matmul");
-    let want = a64.matmul(&b64).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap();
-    assert_eq!(matmul(&a64, &b64).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap(), want);
+    let want = a64
+        .matmul(&b64)
+        .unwrap()
+        .flatten_all()
+        .unwrap()
+        .to_vec1::<f64>()
+        .unwrap();
+    assert_eq!(
+        matmul(&a64, &b64)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap(),
+        want
+    );
     let row = tensor(&[1, 16], 3);
-    assert!(!gemm::uses_kernel(&row, &tensor(&[16, 4], 4)), "a 1-row product goes to candle");
+    assert!(
+        !gemm::uses_kernel(&row, &tensor(&[16, 4], 4)),
+        "a 1-row product goes to candle"
+    );
     if gemm::available() {
         assert!(gemm::uses_kernel(&tensor(&[8, 5], 1), &tensor(&[5, 3], 2)));
-        let err = tensor(&[8, 5], 1).apply_op2_no_bwd(&tensor(&[4, 3], 2), &Gemm).unwrap_err();
-        assert!(err.to_string().contains("gemm: cannot multiply [8, 5] by [4, 3]"), "{err}");
+        let err = tensor(&[8, 5], 1)
+            .apply_op2_no_bwd(&tensor(&[4, 3], 2), &Gemm)
+            .unwrap_err();
+        assert!(
+            err.to_string().contains("gemm: cannot multiply [8, 5] by [4, 3]"),
+            "{err}"
+        );
         let err = matmul(&tensor(&[2, 8, 5], 1), &tensor(&[3, 5, 3], 2)).unwrap_err();
         assert!(err.to_string().contains("cannot multiply"), "{err}");
     }

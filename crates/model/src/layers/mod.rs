@@ -4,6 +4,10 @@
 //! pass: a gradient through them is silently lost. Each layer here therefore checks whether any
 //! input is tracked ([`is_tracked`]) and then uses a composite form built from ops that do have a
 //! backward pass; untracked inference (weights loaded from safetensors) keeps the fused kernels.
+//!
+//! Every large product (each [`Linear`], attention's scores and values) goes through
+//! [`gemm::matmul`]: our AVX-512 f32 GEMM on the CPU, a candle op with its own backward pass, and
+//! candle's matmul elsewhere (CUDA, other dtypes, CPUs without AVX-512F).
 
 pub mod attention;
 pub mod gemm;

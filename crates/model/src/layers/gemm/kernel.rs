@@ -20,8 +20,9 @@
 //! masked at the edges.
 
 use std::arch::x86_64::{
-    __m512, __mmask16, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_mask_storeu_ps,
-    _mm512_maskz_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_storeu_ps,
+    __m512, __mmask16, _MM_HINT_T0, _mm_prefetch, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps,
+    _mm512_mask_storeu_ps, _mm512_maskz_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_shuffle_f32x4,
+    _mm512_shuffle_ps, _mm512_storeu_ps, _mm512_unpackhi_ps, _mm512_unpacklo_ps,
 };
 use std::cell::RefCell;
 use std::ops::Range;
@@ -34,18 +35,22 @@ pub const MR: usize = 12;
 /// Columns of one micro-tile: two 16-lane f32 vectors.
 pub const NR: usize = 32;
 /// Depth of one packed block: a KC × NR B micro-panel is 32 KiB, inside the 48 KiB L1d.
-const KC_: usize = 256;
+const KC: usize = 256;
 /// Rows of one packed A block: MC × KC × 4 B = 240 KiB of the 2 MiB L2.
-const MC_: usize = 240;
+const MC: usize = 240;
 /// Columns of one packed B block: KC × NC × 4 B = 1 MiB of the 2 MiB L2.
-const NC_: usize = 1024;
-fn tune(name: &str, d: usize) -> usize { std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(d) }
+const NC: usize = 1024;
 /// Below this many flops (2·batch·m·n·k) one thread does the whole product: waking a second
 /// thread costs a few microseconds.
 const PARALLEL_MIN_FLOPS: usize = 4_000_000;
 /// Batched products whose single GEMM is under this many flops are shared out by batch element
 /// rather than by splitting each product (attention over many small windows).
 const SPLIT_GEMM_MIN_FLOPS: usize = 32_000_000;
+/// Products above this many flops are cut into two parts per thread, which rayon's threads take
+/// as they become free: on a machine shared with other processes one descheduled thread then
+/// delays the product by half a part rather than by a whole one. The cost is one more packing of
+/// the operand that is not split.
+const FINE_SPLIT_MIN_FLOPS: usize = 100_000_000;
 
 /// The problem size: `batch` independent `(m × k) · (k × n)` products.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -101,21 +106,34 @@ pub struct Part {
     pub cols: Range<usize>,
 }
 
-/// Splits `dims` into at most `threads` disjoint parts of the output. Small products stay whole;
-/// batches of small products are shared by batch element; a large product is split along n
-/// (each thread packs only its own columns of B, the weight in `x · Wᵀ`) unless n is too narrow,
-/// then along m.
+/// Splits `dims` into disjoint parts of the output for `threads` threads. Small products stay
+/// whole; batches of small products are shared by batch element; a large product is split along
+/// n (each part packs only its own columns of B, the weight in `x · Wᵀ`) unless n is too narrow,
+/// then along m. Above [`FINE_SPLIT_MIN_FLOPS`] there are two parts per thread.
 pub fn plan(dims: Dims, threads: usize) -> Vec<Part> {
     let Dims { batch, m, k, n } = dims;
-    let whole = Part { batches: 0..batch, rows: 0..m, cols: 0..n };
+    let whole = Part {
+        batches: 0..batch,
+        rows: 0..m,
+        cols: 0..n,
+    };
     let gemm_flops = 2 * m * n * k;
     if threads <= 1 || batch * gemm_flops < PARALLEL_MIN_FLOPS {
         return vec![whole];
     }
+    let threads = if batch * gemm_flops >= FINE_SPLIT_MIN_FLOPS {
+        2 * threads
+    } else {
+        threads
+    };
     if batch >= threads && (gemm_flops < SPLIT_GEMM_MIN_FLOPS || batch % threads == 0) {
         return split(batch, threads, 1)
             .into_iter()
-            .map(|batches| Part { batches, rows: 0..m, cols: 0..n })
+            .map(|batches| Part {
+                batches,
+                rows: 0..m,
+                cols: 0..n,
+            })
             .collect();
     }
     let n_tiles = n.div_ceil(NR);
@@ -123,12 +141,20 @@ pub fn plan(dims: Dims, threads: usize) -> Vec<Part> {
     if n_tiles >= 2 * threads || n_tiles >= m_tiles {
         split(n, threads, NR)
             .into_iter()
-            .map(|cols| Part { batches: 0..batch, rows: 0..m, cols })
+            .map(|cols| Part {
+                batches: 0..batch,
+                rows: 0..m,
+                cols,
+            })
             .collect()
     } else {
         split(m, threads, MR)
             .into_iter()
-            .map(|rows| Part { batches: 0..batch, rows, cols: 0..n })
+            .map(|rows| Part {
+                batches: 0..batch,
+                rows,
+                cols: 0..n,
+            })
             .collect()
     }
 }
@@ -154,13 +180,19 @@ fn split(len: usize, parts: usize, align: usize) -> Vec<Range<usize>> {
 /// unchecked loads below are sound.
 pub fn gemm(dims: Dims, a: MatRef, b: MatRef, threads: usize) -> Result<Vec<f32>, GemmError> {
     if !supported() {
-        return Err(GemmError::Unsupported { reason: "this CPU has no AVX-512F" });
+        return Err(GemmError::Unsupported {
+            reason: "this CPU has no AVX-512F",
+        });
     }
     for (name, view, rows, cols) in [("a", &a, dims.m, dims.k), ("b", &b, dims.k, dims.n)] {
         if let Some(last) = view.last_index(dims.batch, rows, cols)
             && last >= view.data.len()
         {
-            return Err(GemmError::OutOfBounds { operand: name, index: last, len: view.data.len() });
+            return Err(GemmError::OutOfBounds {
+                operand: name,
+                index: last,
+                len: view.data.len(),
+            });
         }
     }
     let len = dims.batch * dims.m * dims.n;
@@ -233,7 +265,6 @@ impl AlignedBuf {
 ///   other thread reads or writes the elements of `part` while this runs.
 unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, c: OutPtr, part: &Part) {
     let Dims { m, k, n, .. } = dims;
-    let (KC, MC, NC) = (tune("KC", KC_), tune("MC", MC_), tune("NC", NC_));
     PACK.with_borrow_mut(|(abuf, bbuf)| {
         let kc_max = k.min(KC);
         let a_pack = abuf.get(MC.min(part.rows.len()).div_ceil(MR) * MR * kc_max);
@@ -246,10 +277,11 @@ unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, c: OutPtr, part: &Part) {
                 let nc = NC.min(part.cols.end - jc);
                 for pc in (0..k).step_by(KC) {
                     let kc = KC.min(k - pc);
-                    pack_b(b_pack, b, b_base, pc, kc, jc, nc);
+                    // SAFETY (both packs): AVX-512F is present (caller).
+                    unsafe { pack_b(b_pack, b, b_base, pc, kc, jc, nc) };
                     for ic in part.rows.clone().step_by(MC) {
                         let mc = MC.min(part.rows.end - ic);
-                        pack_a(a_pack, a, a_base, ic, mc, pc, kc);
+                        unsafe { pack_a(a_pack, a, a_base, ic, mc, pc, kc) };
                         for jr in (0..nc).step_by(NR) {
                             let nr = NR.min(nc - jr);
                             let b_panel = &b_pack[jr * kc..(jr + NR) * kc];
@@ -285,18 +317,21 @@ unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, c: OutPtr, part: &Part) {
 
 /// Packs rows `i0..i0 + mc`, depth `p0..p0 + kc` of A into MR-row panels: panel `r` holds, for
 /// each depth `p`, the MR values `a[i0 + r·MR + i][p0 + p]`, zero past the last row.
+#[target_feature(enable = "avx512f")]
 fn pack_a(dst: &mut [f32], a: &MatRef, base: usize, i0: usize, mc: usize, p0: usize, kc: usize) {
     for (r, panel) in dst.chunks_exact_mut(MR * kc).take(mc.div_ceil(MR)).enumerate() {
         let row0 = i0 + r * MR;
         let rows = MR.min(mc - r * MR);
         if a.col_stride == 1 {
-            // Row-major A (activations): read each row's run of kc contiguous values.
-            for i in 0..rows {
+            // Row-major A (activations): each row is a run of kc contiguous values; transposing
+            // 16 × 16 blocks in registers writes the zero rows past `rows` too.
+            let mut runs: [&[f32]; 16] = [&[]; 16];
+            for (i, run) in runs.iter_mut().enumerate().take(rows) {
                 let start = base + (row0 + i) * a.row_stride + p0;
-                for (p, &v) in a.data[start..start + kc].iter().enumerate() {
-                    panel[p * MR + i] = v;
-                }
+                *run = &a.data[start..start + kc];
             }
+            transpose_into(&runs[..rows], kc, panel, MR, MR);
+            continue;
         } else if a.row_stride == 1 && rows == MR {
             // Column-major A (a transposed activation): each depth is MR contiguous values.
             for p in 0..kc {
@@ -320,6 +355,7 @@ fn pack_a(dst: &mut [f32], a: &MatRef, base: usize, i0: usize, mc: usize, p0: us
 
 /// Packs depth `p0..p0 + kc`, columns `j0..j0 + nc` of B into NR-column panels: panel `r` holds,
 /// for each depth `p`, the NR values `b[p0 + p][j0 + r·NR + j]`, zero past the last column.
+#[target_feature(enable = "avx512f")]
 fn pack_b(dst: &mut [f32], b: &MatRef, base: usize, p0: usize, kc: usize, j0: usize, nc: usize) {
     for (r, panel) in dst.chunks_exact_mut(NR * kc).take(nc.div_ceil(NR)).enumerate() {
         let col0 = j0 + r * NR;
@@ -331,13 +367,20 @@ fn pack_b(dst: &mut [f32], b: &MatRef, base: usize, p0: usize, kc: usize, j0: us
                 panel[p * NR..p * NR + cols].copy_from_slice(&b.data[start..start + cols]);
             }
         } else if b.row_stride == 1 {
-            // B = Wᵀ of a row-major weight W (out, in): column j of B is row j of W, contiguous.
-            for j in 0..cols {
-                let start = base + (col0 + j) * b.col_stride + p0;
-                for (p, &v) in b.data[start..start + kc].iter().enumerate() {
-                    panel[p * NR + j] = v;
+            // B = Wᵀ of a row-major weight W (out, in): column j of B is row j of W, a contiguous
+            // run; each 16-column half of the panel is a 16 × 16 block transposition (zero
+            // columns past `cols` included).
+            for half in 0..2 {
+                let mut runs: [&[f32]; 16] = [&[]; 16];
+                let first = half * 16;
+                let count = cols.saturating_sub(first).min(16);
+                for (j, run) in runs.iter_mut().enumerate().take(count) {
+                    let start = base + (col0 + first + j) * b.col_stride + p0;
+                    *run = &b.data[start..start + kc];
                 }
+                transpose_into(&runs[..count], kc, &mut panel[first..], NR, 16);
             }
+            continue;
         } else {
             for p in 0..kc {
                 for j in 0..cols {
@@ -353,10 +396,66 @@ fn pack_b(dst: &mut [f32], b: &MatRef, base: usize, p0: usize, kc: usize, j0: us
     }
 }
 
+/// Writes the transposition of up to 16 contiguous runs of `depth` values: `dst[p·ld + i] =
+/// runs[i][p]` for `p < depth` and `i < width`, with zeros in the lanes past `runs.len()`.
+/// Works in 16 × 16 blocks in registers; the last, shorter block uses masked loads.
+#[target_feature(enable = "avx512f")]
+fn transpose_into(runs: &[&[f32]], depth: usize, dst: &mut [f32], ld: usize, width: usize) {
+    debug_assert!(runs.len() <= 16 && width <= 16 && runs.iter().all(|r| r.len() == depth));
+    let store = lanes(width);
+    for p0 in (0..depth).step_by(16) {
+        let len = 16.min(depth - p0);
+        let load = lanes(len);
+        let mut block = [_mm512_setzero_ps(); 16];
+        for (v, run) in block.iter_mut().zip(runs) {
+            let src = &run[p0..p0 + len];
+            // SAFETY: the mask enables only the first `len` lanes, all inside `src`.
+            *v = unsafe { _mm512_maskz_loadu_ps(load, src.as_ptr()) };
+        }
+        transpose16(&mut block);
+        for (q, v) in block.iter().enumerate().take(len) {
+            let row = &mut dst[(p0 + q) * ld..(p0 + q) * ld + width];
+            // SAFETY: the mask enables only the first `width` lanes, all inside `row`.
+            unsafe { _mm512_mask_storeu_ps(row.as_mut_ptr(), store, *v) };
+        }
+    }
+}
+
+/// Transposes a 16 × 16 block held as 16 row vectors, in 4 shuffle stages: pairs of rows
+/// interleaved, then 2 × 2 blocks, then 128-bit lanes twice.
+#[target_feature(enable = "avx512f")]
+fn transpose16(r: &mut [__m512; 16]) {
+    let mut t = [_mm512_setzero_ps(); 16];
+    for i in 0..8 {
+        t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+        t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+    }
+    for base in [0, 4, 8, 12] {
+        r[base] = _mm512_shuffle_ps::<0x44>(t[base], t[base + 2]);
+        r[base + 1] = _mm512_shuffle_ps::<0xEE>(t[base], t[base + 2]);
+        r[base + 2] = _mm512_shuffle_ps::<0x44>(t[base + 1], t[base + 3]);
+        r[base + 3] = _mm512_shuffle_ps::<0xEE>(t[base + 1], t[base + 3]);
+    }
+    for half in [0, 8] {
+        for j in 0..4 {
+            t[half + j] = _mm512_shuffle_f32x4::<0x88>(r[half + j], r[half + j + 4]);
+            t[half + 4 + j] = _mm512_shuffle_f32x4::<0xDD>(r[half + j], r[half + j + 4]);
+        }
+    }
+    for j in 0..8 {
+        r[j] = _mm512_shuffle_f32x4::<0x88>(t[j], t[j + 8]);
+        r[j + 8] = _mm512_shuffle_f32x4::<0xDD>(t[j], t[j + 8]);
+    }
+}
+
 /// The lane mask selecting the first `count` (≤ 16) lanes.
-#[inline(always)]
+#[inline]
 fn lanes(count: usize) -> __mmask16 {
-    if count >= 16 { u16::MAX } else { (1u16 << count) - 1 }
+    if count >= 16 {
+        u16::MAX
+    } else {
+        (1u16 << count) - 1
+    }
 }
 
 /// `C[mr × nr] = Ã · B̃` (or `+=` when `accumulate`) for one MR × NR tile.
@@ -378,10 +477,23 @@ unsafe fn micro_kernel(
     nr: usize,
     accumulate: bool,
 ) {
+    // Start pulling the C tile towards L1 now: it is read (when accumulating) and written only after
+    // the kc-long loop, and between depth blocks it has usually left the cache.
+    for i in 0..mr {
+        // SAFETY: a prefetch never faults; the address is inside the tile anyway (row i < mr).
+        let row = unsafe { c.add(i * ldc) } as *const i8;
+        _mm_prefetch::<_MM_HINT_T0>(row);
+        _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(64));
+    }
     let mut acc: [[__m512; 2]; MR] = [[_mm512_setzero_ps(); 2]; MR];
     for p in 0..kc {
         // SAFETY: p < kc, so both loads stay inside the panels (first invariant on a and b).
-        let (b0, b1) = unsafe { (_mm512_loadu_ps(b.add(p * NR)), _mm512_loadu_ps(b.add(p * NR + 16))) };
+        let (b0, b1) = unsafe {
+            (
+                _mm512_loadu_ps(b.add(p * NR)),
+                _mm512_loadu_ps(b.add(p * NR + 16)),
+            )
+        };
         for (i, row) in acc.iter_mut().enumerate() {
             // SAFETY: p·MR + i < kc·MR.
             let av = _mm512_set1_ps(unsafe { *a.add(p * MR + i) });
@@ -429,13 +541,34 @@ mod tests {
 
     #[test]
     fn plan_keeps_small_products_whole_and_splits_large_ones_once() {
-        let small = Dims { batch: 1, m: 8, k: 8, n: 8 };
+        let small = Dims {
+            batch: 1,
+            m: 8,
+            k: 8,
+            n: 8,
+        };
         assert_eq!(plan(small, 2).len(), 1);
-        let linear = Dims { batch: 1, m: 226, k: 2048, n: 2048 };
-        assert_eq!(plan(linear, 2)[1].cols, 1024..2048);
-        let tall = Dims { batch: 1, m: 4096, k: 256, n: 40 };
+        let linear = Dims {
+            batch: 1,
+            m: 226,
+            k: 2048,
+            n: 2048,
+        };
+        let cols: Vec<_> = plan(linear, 2).into_iter().map(|p| p.cols).collect();
+        assert_eq!(cols, vec![0..512, 512..1024, 1024..1536, 1536..2048]);
+        let tall = Dims {
+            batch: 1,
+            m: 4096,
+            k: 64,
+            n: 40,
+        };
         assert_eq!(plan(tall, 2)[1].rows, 2052..4096);
-        let windows = Dims { batch: 48, m: 64, k: 80, n: 64 };
+        let windows = Dims {
+            batch: 48,
+            m: 64,
+            k: 80,
+            n: 64,
+        };
         assert_eq!(plan(windows, 2)[1].batches, 24..48);
     }
 }

@@ -5,12 +5,13 @@
 //! `Tensor::matmul`. Operands may be transposed or strided views (`x · Wᵀ` packs `W` directly);
 //! leading dimensions that cannot be folded into one batch stride are made contiguous first.
 //!
-//! candle 0.11.1's CPU matmul (the `gemm` crate) reaches 62–91 GFLOPS on the 2-core AVX-512 machines
-//! where PyTorch's MKL reaches 219–259, and its `mkl` feature needs a download. [`matmul`] runs the
+//! candle 0.11.1's CPU matmul (the `gemm` 0.19 crate, whose stable build has AVX2 kernels only)
+//! reaches 62–91 GFLOPS on the 2-core AVX-512 machines where PyTorch's MKL reaches 219–259, and
+//! candle's `mkl` feature needs a download. [`matmul`] runs the
 //! AVX-512 kernel of [`kernel`] when the tensors are f32 on the CPU and the CPU has AVX-512F, and
 //! candle's matmul otherwise (CUDA, other dtypes, other CPUs, products with fewer than
-//! [`MIN_ROWS`] rows). `BRIDGEVLA_GEMM=candle` in the environment switches our kernel off, for
-//! benchmarking one against the other in the same build.
+//! [`MIN_ROWS`] rows). `BRIDGEVLA_GEMM=candle` in the environment switches our kernel off for a
+//! whole process, [`set_enabled`] at run time (the `gemm_ab` example alternates both on one model).
 //!
 //! The op records its backward pass (`∂a = g · bᵀ`, `∂b = aᵀ · g`, through [`matmul`] again), so
 //! tracked training graphs use it as well as untracked inference.
@@ -29,6 +30,7 @@
 pub mod kernel;
 
 use std::sync::OnceLock;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, DType, Layout, Shape, Tensor};
@@ -46,10 +48,20 @@ pub enum GemmError {
     DType { lhs: DType, rhs: DType },
     #[error("gemm: cannot multiply {lhs:?} by {rhs:?} (expected (..., m, k) · (..., k, n))")]
     Shape { lhs: Vec<usize>, rhs: Vec<usize> },
-    #[error("gemm: operand {operand} of shape {dims:?} has leading dimensions with strides {strides:?} that do not fold into one batch stride")]
-    Strides { operand: &'static str, dims: Vec<usize>, strides: Vec<usize> },
+    #[error(
+        "gemm: operand {operand} of shape {dims:?} has leading dimensions with strides {strides:?} that do not fold into one batch stride"
+    )]
+    Strides {
+        operand: &'static str,
+        dims: Vec<usize>,
+        strides: Vec<usize>,
+    },
     #[error("gemm: operand {operand} reads index {index} of a {len}-element buffer")]
-    OutOfBounds { operand: &'static str, index: usize, len: usize },
+    OutOfBounds {
+        operand: &'static str,
+        index: usize,
+        len: usize,
+    },
 }
 
 impl From<GemmError> for candle_core::Error {
@@ -58,14 +70,24 @@ impl From<GemmError> for candle_core::Error {
     }
 }
 
-/// Whether [`matmul`] may use our kernel on this machine: an x86-64 CPU with AVX-512F, and
-/// `BRIDGEVLA_GEMM` not set to `candle`.
+/// Run-time switch of [`set_enabled`]; on by default.
+static ENABLED: AtomicBool = AtomicBool::new(true);
+
+/// Whether [`matmul`] may use our kernel on this machine: an x86-64 CPU with AVX-512F,
+/// `BRIDGEVLA_GEMM` not set to `candle`, and not switched off by [`set_enabled`].
 pub fn available() -> bool {
     static AVAILABLE: OnceLock<bool> = OnceLock::new();
-    *AVAILABLE.get_or_init(|| {
+    let supported = *AVAILABLE.get_or_init(|| {
         let switched_off = std::env::var("BRIDGEVLA_GEMM").is_ok_and(|v| v.eq_ignore_ascii_case("candle"));
         !switched_off && cpu_supported()
-    })
+    });
+    supported && ENABLED.load(Ordering::Relaxed)
+}
+
+/// Switches our kernel on or off for the whole process (it stays off where it is not
+/// [`available`]); for benchmarks that compare it with candle's matmul on one model.
+pub fn set_enabled(on: bool) {
+    ENABLED.store(on, Ordering::Relaxed);
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -105,7 +127,11 @@ pub fn uses_kernel(a: &Tensor, b: &Tensor) -> bool {
 
 /// `t` itself when its leading dimensions fold into one batch stride, else a contiguous copy.
 fn foldable(t: &Tensor) -> candle_core::Result<Tensor> {
-    if batch_stride(t.dims(), t.stride()).is_some() { Ok(t.clone()) } else { t.contiguous() }
+    if batch_stride(t.dims(), t.stride()).is_some() {
+        Ok(t.clone())
+    } else {
+        t.contiguous()
+    }
 }
 
 /// The single stride of the folded leading dimensions of a `(..., rows, cols)` view, if they fold
@@ -134,7 +160,10 @@ impl Gemm {
     #[cfg(target_arch = "x86_64")]
     fn run(a: &[f32], la: &Layout, b: &[f32], lb: &Layout) -> Result<(Vec<f32>, Shape), GemmError> {
         let (ad, bd) = (la.dims(), lb.dims());
-        let shape_err = || GemmError::Shape { lhs: ad.to_vec(), rhs: bd.to_vec() };
+        let shape_err = || GemmError::Shape {
+            lhs: ad.to_vec(),
+            rhs: bd.to_vec(),
+        };
         let r = ad.len();
         if r < 2 || bd.len() != r || ad[..r - 2] != bd[..r - 2] || ad[r - 1] != bd[r - 2] {
             return Err(shape_err());
@@ -157,7 +186,12 @@ impl Gemm {
             })
         };
         let dims = kernel::Dims { batch, m, k, n };
-        let c = kernel::gemm(dims, view("a", a, la)?, view("b", b, lb)?, rayon::current_num_threads())?;
+        let c = kernel::gemm(
+            dims,
+            view("a", a, la)?,
+            view("b", b, lb)?,
+            rayon::current_num_threads(),
+        )?;
         let mut out = ad.to_vec();
         out[r - 1] = n;
         Ok((c, Shape::from(out)))
@@ -165,7 +199,9 @@ impl Gemm {
 
     #[cfg(not(target_arch = "x86_64"))]
     fn run(_: &[f32], _: &Layout, _: &[f32], _: &Layout) -> Result<(Vec<f32>, Shape), GemmError> {
-        Err(GemmError::Unsupported { reason: "the kernel is x86-64 only" })
+        Err(GemmError::Unsupported {
+            reason: "the kernel is x86-64 only",
+        })
     }
 }
 
@@ -182,7 +218,11 @@ impl candle_core::CustomOp2 for Gemm {
         l2: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
         let (CpuStorage::F32(a), CpuStorage::F32(b)) = (s1, s2) else {
-            return Err(GemmError::DType { lhs: s1.dtype(), rhs: s2.dtype() }.into());
+            return Err(GemmError::DType {
+                lhs: s1.dtype(),
+                rhs: s2.dtype(),
+            }
+            .into());
         };
         let (c, shape) = Self::run(a, l1, b, l2)?;
         Ok((CpuStorage::F32(c), shape))
