@@ -4,8 +4,8 @@
     cargo run --release -p bridgevla-model --example gemm_bench -- 1
     python3 tools/qwen/bench_matmul.py 1
 
-`RAYON_NUM_THREADS=1 GEMM_CLOCK=thread` (both sides) gives single-thread CPU-time GFLOPS, which the
-other processes on a shared machine barely move. Run the two back to back in one command (the machines are shared, timings drift) and compare ratios.
+`RAYON_NUM_THREADS=1` (read by both sides) gives single-thread figures, `GEMM_CASE=<substring>`
+picks cases. Run the two back to back in one command (the machines are shared, timings drift) and compare ratios.
 Each case is `name batch m k n layout`: `linear` is `x (m, k) @ W.T` with `W (n, k)`, `nn` is
 `a (batch, m, k) @ b (batch, k, n)`, `nt` is `a @ b.transpose(-1, -2)` with `b (batch, n, k)`.
 Prints one JSON line per case (median of the timed runs) and a summary line.
@@ -42,23 +42,21 @@ CASES = [
 ]
 
 
-def timed(seconds, f, clock):
+def timed(seconds, f):
     f()  # warm-up
     runs = []
     start = time.perf_counter()
     while len(runs) < 3 or (time.perf_counter() - start < seconds and len(runs) < 200):
-        t = clock()
+        t = time.perf_counter()
         f()
-        runs.append(clock() - t)
+        runs.append(time.perf_counter() - t)
     return statistics.median(runs)
 
 
 def main():
     seconds = float(sys.argv[1]) if len(sys.argv) > 1 else 1.0
-    # Same switches as the Rust side: GEMM_CLOCK=thread with RAYON_NUM_THREADS=1 times one thread's
-    # CPU time; GEMM_CASE picks cases.
+    # The same switches as the Rust side.
     threads = int(os.environ.get("RAYON_NUM_THREADS", "2"))
-    clock = time.thread_time if os.environ.get("GEMM_CLOCK") == "thread" else time.perf_counter
     only = os.environ.get("GEMM_CASE")
     torch.set_num_threads(threads)
     total = 0.0
@@ -73,7 +71,7 @@ def main():
                 b = torch.randn(batch, k, n)
             if layout == "linear":
                 a, b = a[0], b[0]
-            secs = timed(seconds, lambda: torch.matmul(a, b), clock)
+            secs = timed(seconds, lambda: torch.matmul(a, b))
             total += secs
             flops = 2.0 * batch * m * k * n
             print(json.dumps({"case": name, "batch": batch, "m": m, "k": k, "n": n, "layout": layout,

@@ -6,10 +6,8 @@
 //! python3 tools/qwen/bench_matmul.py [seconds per case]    # torch.matmul, 2 threads, same shapes
 //! ```
 //!
-//! `GEMM_CLOCK=thread` with `RAYON_NUM_THREADS=1` times the calling thread's CPU time instead of
-//! the wall clock (single-thread GFLOPS that the other processes on a shared machine barely move;
-//! the Python script takes the same options). `GEMM_CASE=<substring>` picks cases,
-//! `GEMM_OURS_ONLY=1` skips candle.
+//! `RAYON_NUM_THREADS=1` gives single-thread figures (the Python script reads it too);
+//! `GEMM_CASE=<substring>` picks cases (both sides), `GEMM_OURS_ONLY=1` skips candle.
 //!
 //! Each case is `name batch m k n layout`: `linear` is `x (m, k) · Wᵀ` with `W (n, k)` (the layers'
 //! `Linear`), `nn` is `a (batch, m, k) · b (batch, k, n)` with both contiguous, `nt` is
@@ -44,31 +42,14 @@ const CASES: &[(&str, usize, usize, usize, usize, &str)] = &[
     ("square 2048", 1, 2048, 2048, 2048, "nn"),
 ];
 
-/// Seconds this thread has spent on a CPU (`/proc/thread-self/schedstat`, nanoseconds): with
-/// `RAYON_NUM_THREADS=1` every product runs on the calling thread, so this clock ignores the time
-/// the shared machine gives to other processes.
-fn thread_cpu_seconds() -> f64 {
-    let stat = std::fs::read_to_string("/proc/thread-self/schedstat").unwrap_or_default();
-    stat.split_whitespace()
-        .next()
-        .and_then(|v| v.parse::<f64>().ok())
-        .unwrap_or(f64::NAN)
-        / 1e9
-}
-
 fn time(seconds: f64, mut f: impl FnMut() -> candle_core::Result<Tensor>) -> candle_core::Result<f64> {
-    let cpu_clock = std::env::var("GEMM_CLOCK").is_ok_and(|v| v == "thread");
     f()?; // warm-up: page faults, packing buffers, thread pool
     let mut runs = Vec::new();
     let start = Instant::now();
     while runs.len() < 3 || (start.elapsed().as_secs_f64() < seconds && runs.len() < 200) {
-        let (t, c) = (Instant::now(), thread_cpu_seconds());
+        let t = Instant::now();
         f()?;
-        runs.push(if cpu_clock {
-            thread_cpu_seconds() - c
-        } else {
-            t.elapsed().as_secs_f64()
-        });
+        runs.push(t.elapsed().as_secs_f64());
     }
     runs.sort_by(f64::total_cmp);
     Ok(runs[runs.len() / 2])

@@ -7,12 +7,15 @@
 //! Loop nest (per batch element and per thread's share of the output), as in the BLIS design:
 //!
 //! ```text
-//! for jc in 0..n step NC            B block (KC × NC) stays in L2
+//! for jc in 0..n step NC            B block (KC × NC, 1 MiB) stays in L2
 //!   for pc in 0..k step KC          pack B[pc.., jc..] into NR-column panels
-//!     for ic in 0..m step MC        pack A[ic.., pc..] into MR-row panels (A block in L2)
-//!       for jr in 0..NC step NR     one B micro-panel (KC × NR, 32 KiB) stays in L1
-//!         for ir in 0..MC step MR   micro-kernel: C[MR × NR] (+)= Ã[MR × KC] · B̃[KC × NR]
+//!     for ic in 0..m step MC        pack A[ic.., pc..] into MR-row panels
+//!       for ir in 0..MC step MR     one A micro-panel (MR × KC, 12 KiB) stays in L1
+//!         for jr in 0..NC step NR   micro-kernel: C[MR × NR] (+)= Ã[MR × KC] · B̃[KC × NR]
 //! ```
+//!
+//! The kernel broadcasts A and loads B as vectors, so A's micro-panel plays the part BLIS gives
+//! the broadcast operand: the small one that sits in L1 while the vector operand streams from L2.
 //!
 //! Packing reads the operands through their strides, so a transposed weight (`x · Wᵀ`) or a
 //! transposed activation (`aᵀ · g` in a backward pass) is never materialised. Panels are zero
@@ -34,9 +37,10 @@ use super::GemmError;
 pub const MR: usize = 12;
 /// Columns of one micro-tile: two 16-lane f32 vectors.
 pub const NR: usize = 32;
-/// Depth of one packed block: a KC × NR B micro-panel is 32 KiB, inside the 48 KiB L1d.
+/// Depth of one packed block: an MR × KC A micro-panel is 12 KiB of the 48 KiB L1d, a KC × NR B
+/// micro-panel (streamed) 32 KiB.
 const KC: usize = 256;
-/// Rows of one packed A block: MC × KC × 4 B = 240 KiB of the 2 MiB L2.
+/// Rows of one packed A block: MC × KC × 4 B = 240 KiB.
 const MC: usize = 240;
 /// Columns of one packed B block: KC × NC × 4 B = 1 MiB of the 2 MiB L2.
 const NC: usize = 1024;
@@ -282,12 +286,14 @@ unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, c: OutPtr, part: &Part) {
                     for ic in part.rows.clone().step_by(MC) {
                         let mc = MC.min(part.rows.end - ic);
                         unsafe { pack_a(a_pack, a, a_base, ic, mc, pc, kc) };
-                        for jr in (0..nc).step_by(NR) {
-                            let nr = NR.min(nc - jr);
-                            let b_panel = &b_pack[jr * kc..(jr + NR) * kc];
-                            for ir in (0..mc).step_by(MR) {
-                                let mr = MR.min(mc - ir);
-                                let a_panel = &a_pack[ir * kc..(ir + MR) * kc];
+                        // The A micro-panel (MR × KC, 12 KiB) stays in L1 while the B micro-panels
+                        // of the block stream from L2 past it.
+                        for ir in (0..mc).step_by(MR) {
+                            let mr = MR.min(mc - ir);
+                            let a_panel = &a_pack[ir * kc..(ir + MR) * kc];
+                            for jr in (0..nc).step_by(NR) {
+                                let nr = NR.min(nc - jr);
+                                let b_panel = &b_pack[jr * kc..(jr + NR) * kc];
                                 let tile = c_batch + (ic + ir) * n + jc + jr;
                                 // SAFETY: AVX-512F is present (caller); the panels hold kc·MR and
                                 // kc·NR elements (sliced just above); the tile's mr rows of nr
