@@ -4,8 +4,13 @@
 //! pass: a gradient through them is silently lost. Each layer here therefore checks whether any
 //! input is tracked ([`is_tracked`]) and then uses a composite form built from ops that do have a
 //! backward pass; untracked inference (weights loaded from safetensors) keeps the fused kernels.
+//!
+//! Every large product (each [`Linear`], attention's scores and values) goes through
+//! [`gemm::matmul`]: our AVX-512 f32 GEMM on the CPU, a candle op with its own backward pass, and
+//! candle's matmul elsewhere (CUDA, other dtypes, CPUs without AVX-512F).
 
 pub mod attention;
+pub mod gemm;
 pub mod linear;
 pub mod mlp;
 pub mod rms_norm;
@@ -13,6 +18,7 @@ pub mod rotary;
 pub mod softmax;
 
 pub use attention::{causal_mask, scaled_dot_product_attention};
+pub use gemm::matmul;
 pub use linear::Linear;
 pub use mlp::SwiGlu;
 pub use rms_norm::RmsNorm;

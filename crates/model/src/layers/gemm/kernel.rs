@@ -1,0 +1,580 @@
+//! The blocked f32 GEMM behind [`super::Gemm`]: packing, the AVX-512 micro-kernel, the cache
+//! blocking and the split over threads. All of this crate's `unsafe` for the GEMM lives here.
+//!
+//! Shapes: `a: (batch, m, k)`, `b: (batch, k, n)`, each an arbitrary strided view of an `f32`
+//! slice ([`MatRef`]) -> `c: (batch, m, n)`, a fresh row-major `Vec<f32>`.
+//!
+//! Loop nest (per batch element and per thread's share of the output), as in the BLIS design:
+//!
+//! ```text
+//! for jc in 0..n step NC            B block (KC × NC, 1 MiB) stays in L2
+//!   for pc in 0..k step KC          pack B[pc.., jc..] into NR-column panels
+//!     for ic in 0..m step MC        pack A[ic.., pc..] into MR-row panels
+//!       for ir in 0..MC step MR     one A micro-panel (MR × KC, 12 KiB) stays in L1
+//!         for jr in 0..NC step NR   micro-kernel: C[MR × NR] (+)= Ã[MR × KC] · B̃[KC × NR]
+//! ```
+//!
+//! The kernel broadcasts A and loads B as vectors, so A's micro-panel plays the part BLIS gives
+//! the broadcast operand: the small one that sits in L1 while the vector operand streams from L2.
+//!
+//! Packing reads the operands through their strides, so a transposed weight (`x · Wᵀ`) or a
+//! transposed activation (`aᵀ · g` in a backward pass) is never materialised. Panels are zero
+//! padded to whole MR / NR, so the micro-kernel always runs full tiles and only its store is
+//! masked at the edges.
+
+use std::arch::x86_64::{
+    __m512, __mmask16, _MM_HINT_T0, _mm_prefetch, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps,
+    _mm512_mask_storeu_ps, _mm512_maskz_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_shuffle_f32x4,
+    _mm512_shuffle_ps, _mm512_storeu_ps, _mm512_unpackhi_ps, _mm512_unpacklo_ps,
+};
+use std::cell::RefCell;
+use std::ops::Range;
+
+use super::GemmError;
+
+/// Rows of one micro-tile: 12 rows × 2 vectors = 24 accumulators of the 32 zmm registers, leaving
+/// room for the two B vectors and the broadcast A value.
+pub const MR: usize = 12;
+/// Columns of one micro-tile: two 16-lane f32 vectors.
+pub const NR: usize = 32;
+/// Depth of one packed block: an MR × KC A micro-panel is 12 KiB of the 48 KiB L1d, a KC × NR B
+/// micro-panel (streamed) 32 KiB.
+const KC: usize = 256;
+/// Rows of one packed A block: MC × KC × 4 B = 240 KiB.
+const MC: usize = 240;
+/// Columns of one packed B block: KC × NC × 4 B = 1 MiB of the 2 MiB L2.
+const NC: usize = 1024;
+/// Below this many flops (2·batch·m·n·k) one thread does the whole product: waking a second
+/// thread costs a few microseconds.
+const PARALLEL_MIN_FLOPS: usize = 4_000_000;
+/// Batched products whose single GEMM is under this many flops are shared out by batch element
+/// rather than by splitting each product (attention over many small windows).
+const SPLIT_GEMM_MIN_FLOPS: usize = 32_000_000;
+/// Products above this many flops are cut into two parts per thread, which rayon's threads take
+/// as they become free: on a machine shared with other processes one descheduled thread then
+/// delays the product by half a part rather than by a whole one. The cost is one more packing of
+/// the operand that is not split.
+const FINE_SPLIT_MIN_FLOPS: usize = 100_000_000;
+
+/// The problem size: `batch` independent `(m × k) · (k × n)` products.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Dims {
+    pub batch: usize,
+    pub m: usize,
+    pub k: usize,
+    pub n: usize,
+}
+
+/// A read-only strided view of a `(batch, rows, cols)` operand inside `data`: element
+/// `(t, i, j)` is `data[offset + t·batch_stride + i·row_stride + j·col_stride]`.
+#[derive(Debug, Clone, Copy)]
+pub struct MatRef<'a> {
+    pub data: &'a [f32],
+    pub offset: usize,
+    pub batch_stride: usize,
+    pub row_stride: usize,
+    pub col_stride: usize,
+}
+
+impl MatRef<'_> {
+    /// The largest index this view reads for a `(batch, rows, cols)` shape, or `None` if empty.
+    fn last_index(&self, batch: usize, rows: usize, cols: usize) -> Option<usize> {
+        if batch == 0 || rows == 0 || cols == 0 {
+            return None;
+        }
+        Some(
+            self.offset
+                + (batch - 1) * self.batch_stride
+                + (rows - 1) * self.row_stride
+                + (cols - 1) * self.col_stride,
+        )
+    }
+
+    /// Element `(i, j)` of the matrix starting at `base` (a batch element's offset).
+    #[inline(always)]
+    fn at(&self, base: usize, i: usize, j: usize) -> f32 {
+        self.data[base + i * self.row_stride + j * self.col_stride]
+    }
+}
+
+/// Whether this CPU runs the AVX-512 kernel (checked once by the standard library, then cached).
+pub fn supported() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
+}
+
+/// One thread's share of the output: batch elements × rows × columns.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Part {
+    pub batches: Range<usize>,
+    pub rows: Range<usize>,
+    pub cols: Range<usize>,
+}
+
+/// Splits `dims` into disjoint parts of the output for `threads` threads. Small products stay
+/// whole; batches of small products are shared by batch element; a large product is split along
+/// n (each part packs only its own columns of B, the weight in `x · Wᵀ`) unless n is too narrow,
+/// then along m. Above [`FINE_SPLIT_MIN_FLOPS`] there are two parts per thread.
+pub fn plan(dims: Dims, threads: usize) -> Vec<Part> {
+    let Dims { batch, m, k, n } = dims;
+    let whole = Part {
+        batches: 0..batch,
+        rows: 0..m,
+        cols: 0..n,
+    };
+    let gemm_flops = 2 * m * n * k;
+    if threads <= 1 || batch * gemm_flops < PARALLEL_MIN_FLOPS {
+        return vec![whole];
+    }
+    let threads = if batch * gemm_flops >= FINE_SPLIT_MIN_FLOPS {
+        2 * threads
+    } else {
+        threads
+    };
+    if batch >= threads && (gemm_flops < SPLIT_GEMM_MIN_FLOPS || batch % threads == 0) {
+        return split(batch, threads, 1)
+            .into_iter()
+            .map(|batches| Part {
+                batches,
+                rows: 0..m,
+                cols: 0..n,
+            })
+            .collect();
+    }
+    let n_tiles = n.div_ceil(NR);
+    let m_tiles = m.div_ceil(MR);
+    if n_tiles >= 2 * threads || n_tiles >= m_tiles {
+        split(n, threads, NR)
+            .into_iter()
+            .map(|cols| Part {
+                batches: 0..batch,
+                rows: 0..m,
+                cols,
+            })
+            .collect()
+    } else {
+        split(m, threads, MR)
+            .into_iter()
+            .map(|rows| Part {
+                batches: 0..batch,
+                rows,
+                cols: 0..n,
+            })
+            .collect()
+    }
+}
+
+/// `0..len` in at most `parts` contiguous ranges whose starts are multiples of `align`, as even
+/// as the alignment allows; empty ranges are dropped.
+fn split(len: usize, parts: usize, align: usize) -> Vec<Range<usize>> {
+    let units = len.div_ceil(align);
+    let parts = parts.min(units).max(1);
+    (0..parts)
+        .map(|p| {
+            let start = (units * p / parts * align).min(len);
+            let end = (units * (p + 1) / parts * align).min(len);
+            start..end
+        })
+        .filter(|r| !r.is_empty())
+        .collect()
+}
+
+/// `c = a · b` for every batch element, shared over `threads` threads of rayon's pool.
+///
+/// Checks that the views stay inside their slices and that the CPU has AVX-512F, so the
+/// unchecked loads below are sound.
+pub fn gemm(dims: Dims, a: MatRef, b: MatRef, threads: usize) -> Result<Vec<f32>, GemmError> {
+    if !supported() {
+        return Err(GemmError::Unsupported {
+            reason: "this CPU has no AVX-512F",
+        });
+    }
+    for (name, view, rows, cols) in [("a", &a, dims.m, dims.k), ("b", &b, dims.k, dims.n)] {
+        if let Some(last) = view.last_index(dims.batch, rows, cols)
+            && last >= view.data.len()
+        {
+            return Err(GemmError::OutOfBounds {
+                operand: name,
+                index: last,
+                len: view.data.len(),
+            });
+        }
+    }
+    let len = dims.batch * dims.m * dims.n;
+    let mut c = vec![0f32; len];
+    if len == 0 || dims.k == 0 {
+        return Ok(c);
+    }
+    let parts = plan(dims, threads);
+    let out = OutPtr(c.as_mut_ptr());
+    let run = |part: &Part| {
+        // SAFETY: `c` holds batch·m·n elements and outlives the scope below; the parts from `plan`
+        // are disjoint, so no two threads write the same element; the views were bounds-checked
+        // above and AVX-512F was detected.
+        unsafe { run_part(dims, &a, &b, out, part) }
+    };
+    match parts.as_slice() {
+        [one] => run(one),
+        [first, rest @ ..] => rayon::scope(|s| {
+            for part in rest {
+                s.spawn(move |_| run(part));
+            }
+            run(first);
+        }),
+        [] => {}
+    }
+    Ok(c)
+}
+
+/// The output pointer shared by the threads of one product; each writes only its own [`Part`].
+#[derive(Clone, Copy)]
+struct OutPtr(*mut f32);
+// SAFETY: the pointer is only dereferenced inside `run_part`, on disjoint parts of one buffer that
+// outlives the rayon scope, so sending and sharing it between threads cannot cause a data race.
+unsafe impl Send for OutPtr {}
+unsafe impl Sync for OutPtr {}
+
+thread_local! {
+    /// Packing buffers reused by each thread across calls: (A block, B block).
+    static PACK: RefCell<(AlignedBuf, AlignedBuf)> = const { RefCell::new((AlignedBuf::new(), AlignedBuf::new())) };
+}
+
+/// A growable f32 buffer whose working slice starts on a 64-byte (cache-line) boundary, so every
+/// packed row of a panel is one or two whole cache lines.
+struct AlignedBuf {
+    raw: Vec<f32>,
+}
+
+impl AlignedBuf {
+    const fn new() -> Self {
+        Self { raw: Vec::new() }
+    }
+
+    /// A zero-initialised-once, 64-byte-aligned slice of `len` elements (contents unspecified).
+    fn get(&mut self, len: usize) -> &mut [f32] {
+        const LANES: usize = 16;
+        if self.raw.len() < len + LANES {
+            self.raw = vec![0f32; len + LANES];
+        }
+        let skip = self.raw.as_ptr().align_offset(64).min(LANES);
+        &mut self.raw[skip..skip + len]
+    }
+}
+
+/// Runs one part of the product on the calling thread.
+///
+/// # Safety
+/// - the CPU supports AVX-512F;
+/// - `a` and `b` were bounds-checked for `dims` (every element they address is inside the slice);
+/// - `c` points to `dims.batch · dims.m · dims.n` writable f32 (row-major `(batch, m, n)`), and no
+///   other thread reads or writes the elements of `part` while this runs.
+unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, c: OutPtr, part: &Part) {
+    let Dims { m, k, n, .. } = dims;
+    PACK.with_borrow_mut(|(abuf, bbuf)| {
+        let kc_max = k.min(KC);
+        let a_pack = abuf.get(MC.min(part.rows.len()).div_ceil(MR) * MR * kc_max);
+        let b_pack = bbuf.get(NC.min(part.cols.len()).div_ceil(NR) * NR * kc_max);
+        for t in part.batches.clone() {
+            let a_base = a.offset + t * a.batch_stride;
+            let b_base = b.offset + t * b.batch_stride;
+            let c_batch = t * m * n;
+            for jc in part.cols.clone().step_by(NC) {
+                let nc = NC.min(part.cols.end - jc);
+                for pc in (0..k).step_by(KC) {
+                    let kc = KC.min(k - pc);
+                    // SAFETY (both packs): AVX-512F is present (caller).
+                    unsafe { pack_b(b_pack, b, b_base, pc, kc, jc, nc) };
+                    for ic in part.rows.clone().step_by(MC) {
+                        let mc = MC.min(part.rows.end - ic);
+                        unsafe { pack_a(a_pack, a, a_base, ic, mc, pc, kc) };
+                        // The A micro-panel (MR × KC, 12 KiB) stays in L1 while the B micro-panels
+                        // of the block stream from L2 past it.
+                        for ir in (0..mc).step_by(MR) {
+                            let mr = MR.min(mc - ir);
+                            let a_panel = &a_pack[ir * kc..(ir + MR) * kc];
+                            for jr in (0..nc).step_by(NR) {
+                                let nr = NR.min(nc - jr);
+                                let b_panel = &b_pack[jr * kc..(jr + NR) * kc];
+                                let tile = c_batch + (ic + ir) * n + jc + jr;
+                                // SAFETY: AVX-512F is present (caller); the panels hold kc·MR and
+                                // kc·NR elements (sliced just above); the tile's mr rows of nr
+                                // elements with row stride n lie inside row-major c (ic + ir + mr
+                                // ≤ m, jc + jr + nr ≤ n) and inside this part, which no other
+                                // thread touches (caller).
+                                unsafe {
+                                    micro_kernel(
+                                        kc,
+                                        a_panel.as_ptr(),
+                                        b_panel.as_ptr(),
+                                        c.0.add(tile),
+                                        n,
+                                        mr,
+                                        nr,
+                                        pc > 0,
+                                    )
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    })
+}
+
+/// Packs rows `i0..i0 + mc`, depth `p0..p0 + kc` of A into MR-row panels: panel `r` holds, for
+/// each depth `p`, the MR values `a[i0 + r·MR + i][p0 + p]`, zero past the last row.
+#[target_feature(enable = "avx512f")]
+fn pack_a(dst: &mut [f32], a: &MatRef, base: usize, i0: usize, mc: usize, p0: usize, kc: usize) {
+    for (r, panel) in dst.chunks_exact_mut(MR * kc).take(mc.div_ceil(MR)).enumerate() {
+        let row0 = i0 + r * MR;
+        let rows = MR.min(mc - r * MR);
+        if a.col_stride == 1 {
+            // Row-major A (activations): each row is a run of kc contiguous values; transposing
+            // 16 × 16 blocks in registers writes the zero rows past `rows` too.
+            let mut runs: [&[f32]; 16] = [&[]; 16];
+            for (i, run) in runs.iter_mut().enumerate().take(rows) {
+                let start = base + (row0 + i) * a.row_stride + p0;
+                *run = &a.data[start..start + kc];
+            }
+            transpose_into(&runs[..rows], kc, panel, MR, MR);
+            continue;
+        } else if a.row_stride == 1 && rows == MR {
+            // Column-major A (a transposed activation): each depth is MR contiguous values.
+            for p in 0..kc {
+                let start = base + (p0 + p) * a.col_stride + row0;
+                panel[p * MR..(p + 1) * MR].copy_from_slice(&a.data[start..start + MR]);
+            }
+        } else {
+            for p in 0..kc {
+                for i in 0..rows {
+                    panel[p * MR + i] = a.at(base, row0 + i, p0 + p);
+                }
+            }
+        }
+        if rows < MR {
+            for p in 0..kc {
+                panel[p * MR + rows..(p + 1) * MR].fill(0.0);
+            }
+        }
+    }
+}
+
+/// Packs depth `p0..p0 + kc`, columns `j0..j0 + nc` of B into NR-column panels: panel `r` holds,
+/// for each depth `p`, the NR values `b[p0 + p][j0 + r·NR + j]`, zero past the last column.
+#[target_feature(enable = "avx512f")]
+fn pack_b(dst: &mut [f32], b: &MatRef, base: usize, p0: usize, kc: usize, j0: usize, nc: usize) {
+    for (r, panel) in dst.chunks_exact_mut(NR * kc).take(nc.div_ceil(NR)).enumerate() {
+        let col0 = j0 + r * NR;
+        let cols = NR.min(nc - r * NR);
+        if b.col_stride == 1 {
+            // Row-major B: each depth is a run of contiguous values.
+            for p in 0..kc {
+                let start = base + (p0 + p) * b.row_stride + col0;
+                panel[p * NR..p * NR + cols].copy_from_slice(&b.data[start..start + cols]);
+            }
+        } else if b.row_stride == 1 {
+            // B = Wᵀ of a row-major weight W (out, in): column j of B is row j of W, a contiguous
+            // run; each 16-column half of the panel is a 16 × 16 block transposition (zero
+            // columns past `cols` included).
+            for half in 0..2 {
+                let mut runs: [&[f32]; 16] = [&[]; 16];
+                let first = half * 16;
+                let count = cols.saturating_sub(first).min(16);
+                for (j, run) in runs.iter_mut().enumerate().take(count) {
+                    let start = base + (col0 + first + j) * b.col_stride + p0;
+                    *run = &b.data[start..start + kc];
+                }
+                transpose_into(&runs[..count], kc, &mut panel[first..], NR, 16);
+            }
+            continue;
+        } else {
+            for p in 0..kc {
+                for j in 0..cols {
+                    panel[p * NR + j] = b.at(base, p0 + p, col0 + j);
+                }
+            }
+        }
+        if cols < NR {
+            for p in 0..kc {
+                panel[p * NR + cols..(p + 1) * NR].fill(0.0);
+            }
+        }
+    }
+}
+
+/// Writes the transposition of up to 16 contiguous runs of `depth` values: `dst[p·ld + i] =
+/// runs[i][p]` for `p < depth` and `i < width`, with zeros in the lanes past `runs.len()`.
+/// Works in 16 × 16 blocks in registers; the last, shorter block uses masked loads.
+#[target_feature(enable = "avx512f")]
+fn transpose_into(runs: &[&[f32]], depth: usize, dst: &mut [f32], ld: usize, width: usize) {
+    debug_assert!(runs.len() <= 16 && width <= 16 && runs.iter().all(|r| r.len() == depth));
+    let store = lanes(width);
+    for p0 in (0..depth).step_by(16) {
+        let len = 16.min(depth - p0);
+        let load = lanes(len);
+        let mut block = [_mm512_setzero_ps(); 16];
+        for (v, run) in block.iter_mut().zip(runs) {
+            let src = &run[p0..p0 + len];
+            // SAFETY: the mask enables only the first `len` lanes, all inside `src`.
+            *v = unsafe { _mm512_maskz_loadu_ps(load, src.as_ptr()) };
+        }
+        transpose16(&mut block);
+        for (q, v) in block.iter().enumerate().take(len) {
+            let row = &mut dst[(p0 + q) * ld..(p0 + q) * ld + width];
+            // SAFETY: the mask enables only the first `width` lanes, all inside `row`.
+            unsafe { _mm512_mask_storeu_ps(row.as_mut_ptr(), store, *v) };
+        }
+    }
+}
+
+/// Transposes a 16 × 16 block held as 16 row vectors, in 4 shuffle stages: pairs of rows
+/// interleaved, then 2 × 2 blocks, then 128-bit lanes twice.
+#[target_feature(enable = "avx512f")]
+fn transpose16(r: &mut [__m512; 16]) {
+    let mut t = [_mm512_setzero_ps(); 16];
+    for i in 0..8 {
+        t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
+        t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
+    }
+    for base in [0, 4, 8, 12] {
+        r[base] = _mm512_shuffle_ps::<0x44>(t[base], t[base + 2]);
+        r[base + 1] = _mm512_shuffle_ps::<0xEE>(t[base], t[base + 2]);
+        r[base + 2] = _mm512_shuffle_ps::<0x44>(t[base + 1], t[base + 3]);
+        r[base + 3] = _mm512_shuffle_ps::<0xEE>(t[base + 1], t[base + 3]);
+    }
+    for half in [0, 8] {
+        for j in 0..4 {
+            t[half + j] = _mm512_shuffle_f32x4::<0x88>(r[half + j], r[half + j + 4]);
+            t[half + 4 + j] = _mm512_shuffle_f32x4::<0xDD>(r[half + j], r[half + j + 4]);
+        }
+    }
+    for j in 0..8 {
+        r[j] = _mm512_shuffle_f32x4::<0x88>(t[j], t[j + 8]);
+        r[j + 8] = _mm512_shuffle_f32x4::<0xDD>(t[j], t[j + 8]);
+    }
+}
+
+/// The lane mask selecting the first `count` (≤ 16) lanes.
+#[inline]
+fn lanes(count: usize) -> __mmask16 {
+    if count >= 16 {
+        u16::MAX
+    } else {
+        (1u16 << count) - 1
+    }
+}
+
+/// `C[mr × nr] = Ã · B̃` (or `+=` when `accumulate`) for one MR × NR tile.
+///
+/// # Safety
+/// - the CPU supports AVX-512F;
+/// - `a` points to `kc · MR` readable f32 (an A panel) and `b` to `kc · NR` readable f32 (a B panel);
+/// - `mr ≤ MR`, `nr ≤ NR`, and `c` points to `mr` rows of `nr` writable f32 with row stride `ldc`
+///   that no other thread accesses during the call.
+#[target_feature(enable = "avx512f")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn micro_kernel(
+    kc: usize,
+    a: *const f32,
+    b: *const f32,
+    c: *mut f32,
+    ldc: usize,
+    mr: usize,
+    nr: usize,
+    accumulate: bool,
+) {
+    // Start pulling the C tile towards L1 now: it is read (when accumulating) and written only after
+    // the kc-long loop, and between depth blocks it has usually left the cache.
+    for i in 0..mr {
+        // SAFETY: a prefetch never faults; the address is inside the tile anyway (row i < mr).
+        let row = unsafe { c.add(i * ldc) } as *const i8;
+        _mm_prefetch::<_MM_HINT_T0>(row);
+        _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(64));
+    }
+    let mut acc: [[__m512; 2]; MR] = [[_mm512_setzero_ps(); 2]; MR];
+    for p in 0..kc {
+        // SAFETY: p < kc, so both loads stay inside the panels (first invariant on a and b).
+        let (b0, b1) = unsafe {
+            (
+                _mm512_loadu_ps(b.add(p * NR)),
+                _mm512_loadu_ps(b.add(p * NR + 16)),
+            )
+        };
+        for (i, row) in acc.iter_mut().enumerate() {
+            // SAFETY: p·MR + i < kc·MR.
+            let av = _mm512_set1_ps(unsafe { *a.add(p * MR + i) });
+            row[0] = _mm512_fmadd_ps(av, b0, row[0]);
+            row[1] = _mm512_fmadd_ps(av, b1, row[1]);
+        }
+    }
+    let (m0, m1) = (lanes(nr), lanes(nr.saturating_sub(16)));
+    for (i, row) in acc.iter().enumerate().take(mr) {
+        // SAFETY: i < mr, so the row lies inside the tile; full stores only when nr = NR, masked
+        // stores (and loads) touch only the first nr elements of the row.
+        unsafe {
+            let dst = c.add(i * ldc);
+            if nr == NR {
+                let (mut v0, mut v1) = (row[0], row[1]);
+                if accumulate {
+                    v0 = _mm512_add_ps(v0, _mm512_loadu_ps(dst));
+                    v1 = _mm512_add_ps(v1, _mm512_loadu_ps(dst.add(16)));
+                }
+                _mm512_storeu_ps(dst, v0);
+                _mm512_storeu_ps(dst.add(16), v1);
+            } else {
+                let (mut v0, mut v1) = (row[0], row[1]);
+                if accumulate {
+                    v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, dst));
+                    v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, dst.add(16)));
+                }
+                _mm512_mask_storeu_ps(dst, m0, v0);
+                _mm512_mask_storeu_ps(dst.add(16), m1, v1);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn split_covers_the_range_with_aligned_starts() {
+        assert_eq!(split(100, 2, 32), vec![0..64, 64..100]);
+        assert_eq!(split(10, 4, 32), vec![0..10]);
+        assert_eq!(split(7, 3, 1), vec![0..2, 2..4, 4..7]);
+    }
+
+    #[test]
+    fn plan_keeps_small_products_whole_and_splits_large_ones_once() {
+        let small = Dims {
+            batch: 1,
+            m: 8,
+            k: 8,
+            n: 8,
+        };
+        assert_eq!(plan(small, 2).len(), 1);
+        let linear = Dims {
+            batch: 1,
+            m: 226,
+            k: 2048,
+            n: 2048,
+        };
+        let cols: Vec<_> = plan(linear, 2).into_iter().map(|p| p.cols).collect();
+        assert_eq!(cols, vec![0..512, 512..1024, 1024..1536, 1536..2048]);
+        let tall = Dims {
+            batch: 1,
+            m: 4096,
+            k: 64,
+            n: 40,
+        };
+        assert_eq!(plan(tall, 2)[1].rows, 2052..4096);
+        let windows = Dims {
+            batch: 48,
+            m: 64,
+            k: 80,
+            n: 64,
+        };
+        assert_eq!(plan(windows, 2)[1].batches, 24..48);
+    }
+}
