@@ -11,6 +11,7 @@ use candle_core::{DType, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::expert::{ActionExpert, ExpertDims};
+use super::inpaint::Inpaint;
 use super::suffix::{ActionTokens, SuffixAttention, entry_mask, suffix_mask, suffix_rope};
 use crate::qwen2_5_vl::mrope::MRope;
 use crate::qwen2_5_vl::text::LayerKv;
@@ -192,6 +193,31 @@ impl SuffixModel {
         targets: ComponentSet,
         steps: usize,
     ) -> Result<[Tensor; 3]> {
+        self.integrate(ctx, noise, targets, steps, None)
+    }
+
+    /// [`SuffixModel::sample`] with real-time chunking's inpainting (see [`crate::policy::inpaint`]): at
+    /// every τ of the grid, and once more at τ = 0, `x ← (1 − w)·x + w·(τ·ε + (1 − τ)·target)` on the present
+    /// blocks, so steps with w = 1 come back exactly as the target.
+    pub fn sample_inpainted(
+        &self,
+        ctx: &PrefixContext,
+        noise: &[Tensor; 3],
+        targets: ComponentSet,
+        steps: usize,
+        inpaint: &Inpaint,
+    ) -> Result<[Tensor; 3]> {
+        self.integrate(ctx, noise, targets, steps, Some(inpaint))
+    }
+
+    fn integrate(
+        &self,
+        ctx: &PrefixContext,
+        noise: &[Tensor; 3],
+        targets: ComponentSet,
+        steps: usize,
+        inpaint: Option<&Inpaint>,
+    ) -> Result<[Tensor; 3]> {
         let device = noise[0].device();
         let b = ctx.batch();
         let present = vec![targets; b];
@@ -199,17 +225,44 @@ impl SuffixModel {
             .iter()
             .map(|&c| block_mask(c, &present, noise[0].dtype(), device))
             .collect::<Result<_>>()?;
+        // Per block `(w, 1 − w)`, both `(b, k, 1)`, zero on absent blocks so that they stay zeros.
+        let weights: Option<Vec<(Tensor, Tensor)>> = inpaint
+            .map(|p| {
+                keep.iter()
+                    .map(|m| {
+                        let w = p.weight.broadcast_mul(m)?;
+                        let rest = (1.0 - &w)?;
+                        Ok((w, rest))
+                    })
+                    .collect::<Result<_>>()
+            })
+            .transpose()?;
+        // `(1 − w)·x + w·pinned` rather than `x + w·(pinned − x)`: with w ∈ {0, 1} it returns either side
+        // exactly, so pinned steps equal the target bit for bit at τ = 0 and free ones are untouched.
+        let pin = |x: &mut Vec<Tensor>, tau: f64| -> Result<()> {
+            let (Some(p), Some(w)) = (inpaint, weights.as_ref()) else {
+                return Ok(());
+            };
+            for i in 0..3 {
+                let pinned = ((&noise[i] * tau)? + (&p.target[i] * (1.0 - tau))?)?;
+                x[i] = (x[i].broadcast_mul(&w[i].1)? + pinned.broadcast_mul(&w[i].0)?)?;
+            }
+            Ok(())
+        };
         let mut x: Vec<Tensor> = (0..3)
             .map(|i| noise[i].broadcast_mul(&keep[i]))
             .collect::<Result<_>>()?;
         let dt = -1.0 / steps as f64;
         for s in 0..steps {
-            let tau = Tensor::full(1.0 + dt * s as f64, b, device)?.to_dtype(noise[0].dtype())?;
+            let t = 1.0 + dt * s as f64;
+            pin(&mut x, t)?;
+            let tau = Tensor::full(t, b, device)?.to_dtype(noise[0].dtype())?;
             let v = self.velocity(ctx, &[x[0].clone(), x[1].clone(), x[2].clone()], &tau, &present)?;
             for i in 0..3 {
                 x[i] = (&x[i] + (v[i].broadcast_mul(&keep[i])? * dt)?)?;
             }
         }
+        pin(&mut x, 0.0)?;
         Ok([x[0].clone(), x[1].clone(), x[2].clone()])
     }
 }

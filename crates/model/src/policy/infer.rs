@@ -1,12 +1,14 @@
 //! Action chunks for control (SPEC §5): the prefix K/V computed once per observation, 5 Euler steps of the
 //! expert with the target set `{eef6d, gripper}`, unnormalized with the checkpoint's statistics. When
 //! `wrist3d` is asked for it comes from a separate `{wrist3d}` draw on the same prefix cache, so asking for
-//! it never changes the actions.
+//! it never changes the actions. [`BridgePolicy::predict_with`] adds real-time chunking: each request may
+//! carry the remainder of its previous chunk, inpainted into the new one inside the sampler.
 
 use bridgevla_actions::rng::CounterRng;
 use bridgevla_actions::{Component, ComponentSet, Normalizer};
 use candle_core::Tensor;
 
+use super::inpaint::{Inpaint, PrevChunk};
 use super::model::BridgePolicy;
 use crate::error::Result;
 
@@ -59,6 +61,32 @@ impl BridgePolicy {
         seed: u64,
         with_wrist3d: bool,
     ) -> Result<Vec<PredictedChunk>> {
+        self.predict_with(requests, &[], normalizer, seed, with_wrist3d)
+    }
+
+    /// [`BridgePolicy::predict`] with real-time chunking: `prev[j]` is request j's remainder of the previous
+    /// chunk (or `None`), inpainted into the `{eef6d, gripper}` draw (SPEC §9, [`crate::policy::inpaint`]).
+    /// `prev` is either empty or one entry per request; when no entry is `Some`, this is exactly
+    /// [`BridgePolicy::predict`] (the same ops, bit for bit). The `wrist3d` draw is never inpainted.
+    pub fn predict_with(
+        &self,
+        requests: &[ChunkRequest<'_>],
+        prev: &[Option<PrevChunk<'_>>],
+        normalizer: &Normalizer,
+        seed: u64,
+        with_wrist3d: bool,
+    ) -> Result<Vec<PredictedChunk>> {
+        if !prev.is_empty() && prev.len() != requests.len() {
+            return Err(crate::error::ModelError::Shape {
+                op: "predict_with",
+                expected: format!("{} remainders (one per request) or none", requests.len()),
+                got: format!("{}", prev.len()),
+            });
+        }
+        // Before the prefix pass: a malformed remainder should cost nothing.
+        for p in prev.iter().flatten() {
+            p.validate(self.cfg.horizon)?;
+        }
         let prefixes = requests
             .iter()
             .map(|r| self.prefix(&r.views, r.prompt))
@@ -66,7 +94,22 @@ impl BridgePolicy {
         let (ctx, _) = self.context(&prefixes)?;
         let b = requests.len();
         let exec: ComponentSet = [Component::Eef6d, Component::Gripper].into_iter().collect();
-        let x = self.sample(&ctx, &self.noise(b, seed)?, exec)?;
+        let noise = self.noise(b, seed)?;
+        let inpaint = if prev.iter().any(Option::is_some) {
+            Some(Inpaint::from_prev(
+                prev,
+                self.cfg.horizon,
+                normalizer,
+                noise[0].dtype(),
+                &self.device(),
+            )?)
+        } else {
+            None
+        };
+        let x = match &inpaint {
+            Some(p) => self.sample_inpainted(&ctx, &noise, exec, p)?,
+            None => self.sample(&ctx, &noise, exec)?,
+        };
         let w = if with_wrist3d {
             let noise = self.noise(b, seed.wrapping_add(0x5bd1_e995))?;
             Some(self.sample(&ctx, &noise, ComponentSet::single(Component::Wrist3d))?)

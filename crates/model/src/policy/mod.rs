@@ -1,12 +1,13 @@
 //! The bridging VLA policy (SPEC §4–§5): the Qwen2.5-VL prefix, the action expert sharing its attention,
 //! the interleaved `wrist3d → eef6d → gripper` suffix with masks for absent blocks, flow matching and
-//! cached sampling.
+//! cached sampling, and real-time chunking's inpainting of the previous chunk.
 
 pub mod bench;
 pub mod checkpoint;
 pub mod expert;
 pub mod flow;
 pub mod infer;
+pub mod inpaint;
 pub mod model;
 pub mod suffix;
 pub mod tokenizer;
@@ -15,5 +16,6 @@ pub use checkpoint::{PolicyBundle, inference_policy, random_inference_policy};
 pub use expert::{ActionExpert, ExpertDims, ExpertLayer};
 pub use flow::{FlowLoss, PrefixContext, SuffixModel};
 pub use infer::{ChunkRequest, PredictedChunk};
+pub use inpaint::{Inpaint, InpaintMask, PrevChunk, inpaint_weights};
 pub use model::{BridgePolicy, PolicyConfig};
 pub use suffix::{ActionTokens, SuffixAttention, sincos_time, suffix_mask, suffix_rope};

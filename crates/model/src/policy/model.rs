@@ -14,6 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use super::expert::ExpertDims;
 use super::flow::{PrefixContext, SuffixModel};
+use super::inpaint::Inpaint;
 use super::suffix::SuffixAttention;
 use crate::layers::causal_mask;
 use crate::qwen2_5_vl::chat::ChatTokenizer;
@@ -232,5 +233,17 @@ impl BridgePolicy {
         targets: ComponentSet,
     ) -> Result<[Tensor; 3]> {
         self.suffix.sample(ctx, noise, targets, self.cfg.num_steps)
+    }
+
+    /// [`BridgePolicy::sample`] with real-time chunking's inpainting of the previous chunk's remainder.
+    pub fn sample_inpainted(
+        &self,
+        ctx: &PrefixContext,
+        noise: &[Tensor; 3],
+        targets: ComponentSet,
+        inpaint: &Inpaint,
+    ) -> Result<[Tensor; 3]> {
+        self.suffix
+            .sample_inpainted(ctx, noise, targets, self.cfg.num_steps, inpaint)
     }
 }
