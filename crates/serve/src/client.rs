@@ -8,6 +8,7 @@
 //!     head: ImageU8 { height: 224, width: 224, data: vec![0; 224 * 224 * 3] },
 //!     left_wrist: None, right_wrist: None, prompt: "open the drawer".into(),
 //!     eef_pose: None, return_wrist3d: false, prev_actions: None, delay: 0,
+//!     inpaint: Default::default(),
 //! };
 //! let reply = client.infer(&obs)?;
 //! println!("{} steps, {:.1} ms", reply.horizon, reply.infer_ms);

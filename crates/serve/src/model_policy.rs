@@ -1,12 +1,17 @@
 //! The trained policy behind the server: a checkpoint folder loaded once, every request's views letterboxed
 //! to the policy's square size by the same function the training loader uses (missing wrist views black),
 //! one batched prediction per model-thread batch, and the metadata frame of SPEC §9.
+//!
+//! Real-time chunking: a request's `prev_actions` (m×14 rows of `actions`) become the model's
+//! [`PrevChunk`] (eef6d columns 0–11, gripper columns 12–13) and are inpainted inside the sampler. A
+//! remainder that does not fit this checkpoint (m > k) fails that request only, naming the key; the rest
+//! of the batch is served.
 
 use std::path::Path;
 
 use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
 use bridgevla_data::image::square_view;
-use bridgevla_model::policy::{BridgePolicy, ChunkRequest, inference_policy};
+use bridgevla_model::policy::{BridgePolicy, ChunkRequest, PrevChunk, inference_policy};
 use rmpv::Value;
 
 use crate::protocol::{
@@ -32,6 +37,19 @@ impl ModelPolicy {
             normalizer: Normalizer::new(stats, NormMode::Quantile),
             batches: 0,
         })
+    }
+
+    /// An already-built policy (e.g. random weights for `bench serve`) with its statistics.
+    pub fn new(policy: BridgePolicy, normalizer: Normalizer) -> Self {
+        ModelPolicy {
+            policy,
+            normalizer,
+            batches: 0,
+        }
+    }
+
+    pub fn config(&self) -> &bridgevla_model::policy::PolicyConfig {
+        &self.policy.cfg
     }
 
     fn square(&self, img: Option<&ImageU8>) -> Vec<u8> {
@@ -71,23 +89,62 @@ impl Policy for ModelPolicy {
                 Value::Array(vec![s("eef6d"), s("gripper")]),
             ),
             (s("missing_views"), s("blank")),
+            // Real-time chunking (SPEC §9): what `prev_actions` / `delay` / `inpaint` mean to this server.
+            (
+                s("real_time_chunking"),
+                Value::Map(vec![
+                    (
+                        s("prev_actions"),
+                        s(
+                            "m×14 rows in the layout of actions, 1 ≤ m ≤ horizon, row j = step t+j+1, re-expressed in the current end-effector frame",
+                        ),
+                    ),
+                    (s("max_prev_rows"), Value::from(c.horizon as u64)),
+                    (
+                        s("delay"),
+                        s("rows 0..delay of prev_actions are returned exactly (0 ≤ delay ≤ m)"),
+                    ),
+                    (s("inpaint"), Value::Array(vec![s("hard"), s("soft")])),
+                ]),
+            ),
         ])
     }
 
     fn infer_batch(&mut self, batch: &[Observation]) -> Vec<Result<PolicyOutput, String>> {
-        // Real-time chunking needs inpainting inside the sampler, which is not there yet: refuse rather than
-        // silently ignore what the robot sent.
-        if batch.iter().any(|o| o.prev_actions.is_some()) {
-            return batch
-                .iter()
-                .map(|_| {
-                    Err("prev_actions (real-time chunking) is not supported by this server yet".to_string())
-                })
-                .collect();
-        }
-        let views: Vec<[Vec<u8>; 3]> = batch
+        // The remainders as f64 columns, then each checked against this checkpoint's horizon, so that one
+        // robot's malformed remainder fails its own request and not its neighbours'.
+        let remainders: Vec<Option<(Vec<f64>, Vec<f64>)>> = batch
             .iter()
-            .map(|o| {
+            .map(|o| o.prev_actions.as_deref().map(split_remainder))
+            .collect();
+        let prev: Vec<Option<PrevChunk<'_>>> = remainders
+            .iter()
+            .zip(batch)
+            .map(|(r, o)| {
+                r.as_ref().map(|(eef6d, gripper)| PrevChunk {
+                    eef6d,
+                    gripper,
+                    delay: o.delay,
+                    mask: o.inpaint,
+                })
+            })
+            .collect();
+        let k = self.policy.cfg.horizon;
+        let mut results: Vec<Option<Result<PolicyOutput, String>>> = prev
+            .iter()
+            .map(|p| match p.map(|p| p.validate(k)) {
+                Some(Err(e)) => Some(Err(e.to_string())),
+                _ => None,
+            })
+            .collect();
+        let todo: Vec<usize> = (0..batch.len()).filter(|&i| results[i].is_none()).collect();
+        if todo.is_empty() {
+            return results.into_iter().flatten().collect();
+        }
+        let views: Vec<[Vec<u8>; 3]> = todo
+            .iter()
+            .map(|&i| {
+                let o = &batch[i];
                 [
                     self.square(Some(&o.head)),
                     self.square(o.left_wrist.as_ref()),
@@ -97,30 +154,56 @@ impl Policy for ModelPolicy {
             .collect();
         let requests: Vec<ChunkRequest<'_>> = views
             .iter()
-            .zip(batch)
-            .map(|(v, o)| ChunkRequest {
+            .zip(&todo)
+            .map(|(v, &i)| ChunkRequest {
                 views: [&v[0], &v[1], &v[2]],
-                prompt: &o.prompt,
+                prompt: &batch[i].prompt,
             })
             .collect();
-        let with_wrist3d = batch.iter().any(|o| o.return_wrist3d);
+        let todo_prev: Vec<Option<PrevChunk<'_>>> = todo.iter().map(|&i| prev[i]).collect();
+        let with_wrist3d = todo.iter().any(|&i| batch[i].return_wrist3d);
         self.batches += 1;
-        match self
-            .policy
-            .predict(&requests, &self.normalizer, self.batches << 20, with_wrist3d)
-        {
-            Ok(chunks) => chunks
-                .into_iter()
-                .map(|c| {
+        let predicted = self.policy.predict_with(
+            &requests,
+            &todo_prev,
+            &self.normalizer,
+            self.batches << 20,
+            with_wrist3d,
+        );
+        match predicted {
+            Ok(chunks) => {
+                for (&i, c) in todo.iter().zip(chunks) {
                     let f = |v: Vec<f64>| v.into_iter().map(|x| x as f32).collect::<Vec<f32>>();
-                    Ok(PolicyOutput {
+                    results[i] = Some(Ok(PolicyOutput {
                         eef6d: f(c.eef6d),
                         gripper: f(c.gripper),
                         wrist3d: c.wrist3d.map(f),
-                    })
-                })
-                .collect(),
-            Err(e) => batch.iter().map(|_| Err(e.to_string())).collect(),
+                    }));
+                }
+            }
+            Err(e) => {
+                for &i in &todo {
+                    results[i] = Some(Err(e.to_string()));
+                }
+            }
         }
+        results
+            .into_iter()
+            .map(|r| r.unwrap_or_else(|| Err("no result".to_string())))
+            .collect()
     }
+}
+
+/// m×14 rows of `actions` → (m×12 eef6d, m×2 gripper) as f64.
+fn split_remainder(rows: &[f32]) -> (Vec<f64>, Vec<f64>) {
+    let n = ACTION_COLUMNS.len();
+    let eef = rows
+        .chunks(n)
+        .flat_map(|r| r.iter().take(12).map(|&v| v as f64))
+        .collect();
+    let grip = rows
+        .chunks(n)
+        .flat_map(|r| r.iter().skip(12).map(|&v| v as f64))
+        .collect();
+    (eef, grip)
 }

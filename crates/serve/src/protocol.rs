@@ -3,14 +3,19 @@
 //! Request keys: `observation/images/head` (uint8 H×W×3, required), `observation/images/left_wrist` and
 //! `observation/images/right_wrist` (optional), `prompt` (UTF-8), optional `observation/eef_pose/left|right`
 //! (7 floats: xyz + quaternion xyzw, world frame), `return_wrist3d` (bool), and for real-time chunking
-//! `prev_actions` (m×14 in the layout of `actions`, already re-expressed in the current end-effector frame)
-//! with `delay` (steps that execute before the new chunk arrives).
+//! `prev_actions` (m×14 in the layout of `actions`, already re-expressed in the current end-effector frame;
+//! row j is step t+j+1 like the reply's row j, so a remainder starts at the step after the observation) with
+//! `delay` (steps that execute before the new chunk arrives: 0 ≤ delay ≤ m, those rows come back exactly)
+//! and optional `inpaint` (`"hard"`, the default: only the delayed rows are pinned; `"soft"`: the rest of the
+//! remainder is also pulled towards the previous actions with decaying weights). The gripper columns of
+//! `prev_actions` may be the thresholded 0/1 of a previous reply or raw values in [0, 1].
 //!
 //! Reply: `actions` (k×14: eef6d left, eef6d right, gripper left/right thresholded at 0.5), `eef6d` (k×12),
 //! `gripper` (k×2, raw), `eef_target/left|right` (k×7) when poses were sent, `wrist3d` (k×6) on request,
 //! `server_timing: {infer_ms}`.
 
 use bridgevla_actions::{Pose, execute_eef6d};
+use bridgevla_model::policy::InpaintMask;
 use rmpv::Value;
 use thiserror::Error;
 
@@ -22,6 +27,9 @@ pub const KEY_RIGHT_WRIST: &str = "observation/images/right_wrist";
 pub const KEY_PROMPT: &str = "prompt";
 pub const KEY_EEF_LEFT: &str = "observation/eef_pose/left";
 pub const KEY_EEF_RIGHT: &str = "observation/eef_pose/right";
+pub const KEY_PREV_ACTIONS: &str = "prev_actions";
+pub const KEY_DELAY: &str = "delay";
+pub const KEY_INPAINT: &str = "inpaint";
 
 /// Largest accepted image side: a 4K frame, so that a garbage shape cannot ask for gigabytes.
 pub const MAX_IMAGE_SIDE: usize = 4096;
@@ -90,6 +98,8 @@ pub struct Observation {
     /// Unexecuted remainder of the previous chunk (m×14), for real-time chunking.
     pub prev_actions: Option<Vec<f32>>,
     pub delay: usize,
+    /// How the remainder past `delay` is treated (`inpaint`, default hard).
+    pub inpaint: InpaintMask,
 }
 
 fn image(req: &Value, key: &str) -> Result<Option<ImageU8>, RequestError> {
@@ -195,30 +205,73 @@ impl Observation {
             (Some(_), None) => return Err(WireError::Missing(KEY_EEF_RIGHT.into()).into()),
             (None, Some(_)) => return Err(WireError::Missing(KEY_EEF_LEFT.into()).into()),
         };
-        let prev_actions = match wire::get(req, "prev_actions") {
+        let prev_actions = match wire::get(req, KEY_PREV_ACTIONS) {
             None | Some(Value::Nil) => None,
             Some(v) => {
-                let a = NdArray::from_value(v, "prev_actions")?;
-                if a.shape.len() != 2 || a.shape[1] != ACTION_COLUMNS.len() {
+                let a = NdArray::from_value(v, KEY_PREV_ACTIONS)?;
+                if a.shape.len() != 2 || a.shape[1] != ACTION_COLUMNS.len() || a.shape[0] == 0 {
                     return Err(RequestError::BadValue {
-                        key: "prev_actions".into(),
-                        message: format!("shape {:?}, expected m×{}", a.shape, ACTION_COLUMNS.len()),
+                        key: KEY_PREV_ACTIONS.into(),
+                        message: format!(
+                            "shape {:?}, expected m×{} with m ≥ 1",
+                            a.shape,
+                            ACTION_COLUMNS.len()
+                        ),
                     });
                 }
-                Some(a.to_f32("prev_actions")?)
+                let values = a.to_f32(KEY_PREV_ACTIONS)?;
+                if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+                    return Err(RequestError::BadValue {
+                        key: KEY_PREV_ACTIONS.into(),
+                        message: format!(
+                            "non-finite value at row {}, column {}",
+                            i / ACTION_COLUMNS.len(),
+                            i % ACTION_COLUMNS.len()
+                        ),
+                    });
+                }
+                Some(values)
             }
         };
-        let delay = match wire::get(req, "delay") {
+        let delay = match wire::get(req, KEY_DELAY) {
             None | Some(Value::Nil) => 0,
             Some(v) => {
-                let d = wire::scalar_f64(v, "delay")?;
+                let d = wire::scalar_f64(v, KEY_DELAY)?;
                 if !(d >= 0.0 && d.fract() == 0.0 && d < 1e6) {
                     return Err(RequestError::BadValue {
-                        key: "delay".into(),
+                        key: KEY_DELAY.into(),
                         message: format!("{d} is not a step count"),
                     });
                 }
                 d as usize
+            }
+        };
+        // A delay refers to rows of the remainder: without one, or past its end, the client is confused, and
+        // silently serving a chunk that does not honour it would move the robot somewhere unexpected.
+        let rows = prev_actions
+            .as_ref()
+            .map_or(0, |p| p.len() / ACTION_COLUMNS.len());
+        if delay > rows {
+            return Err(RequestError::BadValue {
+                key: KEY_DELAY.into(),
+                message: match prev_actions {
+                    None => format!("{delay} steps without prev_actions"),
+                    Some(_) => format!("{delay} steps, but prev_actions has only {rows} rows"),
+                },
+            });
+        }
+        let inpaint = match wire::get(req, KEY_INPAINT) {
+            None | Some(Value::Nil) => InpaintMask::default(),
+            Some(v) => {
+                let name = wire::key_text(v).ok_or_else(|| WireError::Type {
+                    key: KEY_INPAINT.into(),
+                    expected: "a string".into(),
+                    got: wire::type_name(v).into(),
+                })?;
+                InpaintMask::parse(&name).ok_or_else(|| RequestError::BadValue {
+                    key: KEY_INPAINT.into(),
+                    message: format!("{name:?}, expected \"hard\" or \"soft\""),
+                })?
             }
         };
         Ok(Observation {
@@ -230,6 +283,7 @@ impl Observation {
             return_wrist3d: flag(req, "return_wrist3d")?,
             prev_actions,
             delay,
+            inpaint,
         })
     }
 
@@ -257,10 +311,13 @@ impl Observation {
         if let Some(prev) = &self.prev_actions {
             let rows = prev.len() / ACTION_COLUMNS.len();
             m.push((
-                "prev_actions".into(),
+                KEY_PREV_ACTIONS.into(),
                 NdArray::from_f32(vec![rows, ACTION_COLUMNS.len()], prev).to_value(),
             ));
-            m.push(("delay".into(), Value::from(self.delay as u64)));
+            m.push((KEY_DELAY.into(), Value::from(self.delay as u64)));
+            if self.inpaint != InpaintMask::default() {
+                m.push((KEY_INPAINT.into(), self.inpaint.name().into()));
+            }
         }
         Value::Map(m)
     }

@@ -76,5 +76,6 @@ pub fn observation(prompt: &str, first_byte: u8) -> Observation {
         return_wrist3d: false,
         prev_actions: None,
         delay: 0,
+        inpaint: Default::default(),
     }
 }
