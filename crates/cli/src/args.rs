@@ -272,9 +272,24 @@ pub struct ClientArgs {
     /// e.g. ws://127.0.0.1:8000
     #[arg(long)]
     pub server: String,
-    /// A dataset whose episode observations are replayed.
+    /// A dataset whose episode observations are replayed (a LeRobot folder, or EgoDex).
     #[arg(long)]
     pub replay: PathBuf,
+    /// Episode to replay.
+    #[arg(long, default_value_t = 0)]
+    pub episode: usize,
+    /// Stop after this many requests (default: every step of the episode).
+    #[arg(long)]
+    pub max_requests: Option<usize>,
+    /// Send every N-th step (at the server's `action_hz`).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..))]
+    pub stride: u64,
+    /// Robot mapping file for LeRobot datasets not in the project's schema.
+    #[arg(long)]
+    pub mapping: Option<PathBuf>,
+    /// Print one JSON object as the last line (latency percentiles and action error).
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -312,6 +327,37 @@ pub enum BenchCommand {
     Chunk(BenchChunkArgs),
     /// One training step (forward + backward + optimizer).
     TrainStep(BenchTrainStepArgs),
+    /// Policy-server overhead (round trip minus model time) and requests/s over loopback, optionally
+    /// against openpi's Python server design around an equally cheap policy in the same run.
+    Serve(BenchServeArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct BenchServeArgs {
+    /// Model preset served with random weights.
+    #[arg(long, default_value = "tiny")]
+    pub preset: String,
+    /// Timed requests per run.
+    #[arg(long, default_value_t = 200)]
+    pub requests: usize,
+    /// Clients of the concurrent run (the first run is always one client, sequential).
+    #[arg(long, default_value_t = 8)]
+    pub clients: usize,
+    /// Side of each (square) view sent.
+    #[arg(long, default_value_t = 224)]
+    pub image_size: usize,
+    /// Views per request (head, left wrist, right wrist).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=3))]
+    pub views: u64,
+    /// A Python interpreter with `websockets` and `openpi-client`: also measure
+    /// `tools/serve/openpi_style_server.py` around a policy as cheap as the model's median time.
+    #[arg(long)]
+    pub python: Option<PathBuf>,
+    /// The Python server script (default: the repository's `tools/serve/openpi_style_server.py`).
+    #[arg(long)]
+    pub python_server: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -73,6 +73,14 @@ fn stable_flags_are_documented() {
             &["--model", "--image", "--prompt", "--max-new-tokens", "--json"],
         ),
         (&["serve", "--help"], &["--checkpoint", "--host", "--port"]),
+        (
+            &["client", "--help"],
+            &["--server", "--replay", "--episode", "--max-requests", "--json"],
+        ),
+        (
+            &["bench", "serve", "--help"],
+            &["--preset", "--requests", "--clients", "--python", "--json"],
+        ),
         (&["eval", "--help"], &["--checkpoint", "--tasks", "--trials"]),
         (
             &["bench", "prefix", "--help"],

@@ -10,13 +10,19 @@
 //!   (text + close 1011); any [`Policy`] plugs in.
 //! - [`model_policy`] — a trained checkpoint as the server's [`Policy`] ([`ModelPolicy`]).
 //! - [`client`] — a blocking client ([`PolicyClient`]).
+//! - [`replay`] — a recorded episode replayed against a server: latency percentiles and action error
+//!   (`bridgevla client --replay`).
+//! - [`bench`] — server overhead (round trip minus model time) and requests/s over loopback
+//!   (`bridgevla bench serve`).
 //! - [`execution`] — temporal ensembling of absolute poses and re-expression of a chunk's remainder for
-//!   real-time chunking.
+//!   real-time chunking (whose inpainting happens inside the model's sampler: `prev_actions`, `delay`).
 
+pub mod bench;
 pub mod client;
 pub mod execution;
 pub mod model_policy;
 pub mod protocol;
+pub mod replay;
 pub mod server;
 pub mod wire;
 
@@ -24,4 +30,5 @@ pub use client::{ClientError, PolicyClient, Reply};
 pub use execution::{TemporalEnsemble, reexpress_remainder};
 pub use model_policy::ModelPolicy;
 pub use protocol::{ACTION_COLUMNS, ImageU8, Observation, PolicyOutput, RequestError};
+pub use replay::{ReplayConfig, ReplayReport, replay};
 pub use server::{Policy, ServerConfig, ServerHandle, spawn};

@@ -1,5 +1,11 @@
-//! `bridgevla bench prefix|chunk|train-step`: random weights, this machine's threads; the last line of each
-//! is one JSON object (SPEC §8).
+//! `bridgevla bench prefix|chunk|train-step|serve`: random weights, this machine's threads; the last line of
+//! each is one JSON object (SPEC §8).
+//!
+//! `bench serve` measures our server (in this process, the random-weight preset behind it) with one
+//! sequential client and then `--clients` concurrent ones; with `--python`, it then starts
+//! `tools/serve/openpi_style_server.py` (openpi's `WebsocketPolicyServer` design: `websockets` +
+//! `openpi_client.msgpack_numpy`) around a policy that costs the median model time just measured, and
+//! drives it with the same client and observation, so both overheads come from one run on one machine.
 
 use std::process::ExitCode;
 
@@ -9,7 +15,17 @@ use bridgevla_model::policy::bench::bench_chunk;
 use bridgevla_model::qwen2_5_vl::bench::{bench_prefix, bench_train_step};
 use bridgevla_model::qwen2_5_vl::config::Qwen25VlConfig;
 
-use crate::args::BenchCommand;
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+
+use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
+use bridgevla_model::policy::random_inference_policy;
+use bridgevla_serve::bench::{LoadConfig, LoadReport, bench_observation, drive};
+use bridgevla_serve::{ModelPolicy, ServerConfig, spawn};
+use serde_json::json;
+
+use crate::args::{BenchCommand, BenchServeArgs};
 
 fn vlm_preset(name: &str) -> anyhow::Result<Qwen25VlConfig> {
     Qwen25VlConfig::preset(name)
@@ -30,6 +46,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
             )?;
             serde_json::to_value(r)?
         }
+        BenchCommand::Serve(a) => bench_serve(a, &device)?,
         BenchCommand::Chunk(a) => serde_json::to_value(bench_chunk(&a.preset, a.iters, &device)?)?,
         BenchCommand::TrainStep(a) => {
             // The VLM's forward + backward at the preset's view size; the policy's full step lands with training.
@@ -46,4 +63,119 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
     };
     println!("{json}");
     Ok(ExitCode::SUCCESS)
+}
+
+/// One sequential run and one concurrent run against `url`.
+fn load_runs(url: &str, a: &BenchServeArgs) -> anyhow::Result<(LoadReport, LoadReport)> {
+    let obs = bench_observation(a.image_size, a.views as usize);
+    let seq = LoadConfig {
+        requests: a.requests,
+        clients: 1,
+        warmup: 5,
+    };
+    let conc = LoadConfig {
+        clients: a.clients.max(1),
+        warmup: 2,
+        ..seq
+    };
+    let s = drive(url, &obs, seq).with_context(|| format!("sequential load on {url}"))?;
+    let c = drive(url, &obs, conc).with_context(|| format!("concurrent load on {url}"))?;
+    Ok((s, c))
+}
+
+fn bench_serve(a: BenchServeArgs, device: &candle_core::Device) -> anyhow::Result<serde_json::Value> {
+    let policy = random_inference_policy(&a.preset, device)?;
+    let horizon = policy.cfg.horizon;
+    let normalizer = Normalizer::new(NormStatsFile::default(), NormMode::Quantile);
+    let server = spawn(
+        "127.0.0.1:0",
+        ModelPolicy::new(policy, normalizer),
+        ServerConfig::default(),
+    )
+    .context("starting the server on loopback")?;
+    let url = format!("ws://{}", server.local_addr);
+    let ours = load_runs(&url, &a);
+    server.shutdown();
+    let (seq, conc) = ours?;
+
+    let python = match &a.python {
+        None => None,
+        Some(py) => {
+            // The cheap policy costs what the model just cost per request (sequential median).
+            let infer_ms = seq.infer_ms.map_or(0.0, |p| p.p50);
+            Some(python_runs(py, a.python_server.clone(), infer_ms, horizon, &a)?)
+        }
+    };
+    let ratio = |num: Option<f64>, den: Option<f64>| match (num, den) {
+        (Some(n), Some(d)) if d > 0.0 => json!(n / d),
+        _ => json!(null),
+    };
+    let p50 = |r: &LoadReport| r.overhead_ms.map(|p| p.p50);
+    let (py_seq, py_conc) = python
+        .as_ref()
+        .map(|(s, c)| (Some(s), Some(c)))
+        .unwrap_or((None, None));
+    Ok(json!({
+        "preset": a.preset,
+        "image_size": a.image_size,
+        "views": a.views,
+        "bridgevla": {"sequential": seq, "concurrent": conc},
+        "openpi_python": python.as_ref().map(|(s, c)| json!({"sequential": s, "concurrent": c})),
+        // How many times more overhead per request openpi's design adds than ours (> 1: ours is leaner).
+        "overhead_ratio_p50": ratio(py_seq.and_then(p50), p50(&seq)),
+        // Requests/s of ours over openpi's, sequential and with concurrent clients.
+        "throughput_ratio_sequential": ratio(Some(seq.requests_per_s), py_seq.map(|r| r.requests_per_s)),
+        "throughput_ratio_concurrent": ratio(Some(conc.requests_per_s), py_conc.map(|r| r.requests_per_s)),
+    }))
+}
+
+/// Starts the Python server, waits for the port it prints, runs the same load, and stops it.
+fn python_runs(
+    py: &std::path::Path,
+    script: Option<PathBuf>,
+    infer_ms: f64,
+    horizon: usize,
+    a: &BenchServeArgs,
+) -> anyhow::Result<(LoadReport, LoadReport)> {
+    let script = script.unwrap_or_else(|| {
+        let local = PathBuf::from("tools/serve/openpi_style_server.py");
+        if local.exists() {
+            local
+        } else {
+            PathBuf::from(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/../../tools/serve/openpi_style_server.py"
+            ))
+        }
+    });
+    let mut child = Command::new(py)
+        .arg(&script)
+        .args(["--host", "127.0.0.1", "--port", "0"])
+        .args(["--infer-ms", &format!("{infer_ms}")])
+        .args(["--horizon", &horizon.to_string()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .with_context(|| format!("starting {} {}", py.display(), script.display()))?;
+    let port = child
+        .stdout
+        .take()
+        .and_then(|out| BufReader::new(out).lines().next())
+        .and_then(|l| l.ok())
+        .and_then(|l| {
+            l.strip_prefix("listening ")
+                .and_then(|p| p.trim().parse::<u16>().ok())
+        });
+    let result = match port {
+        Some(port) => load_runs(&format!("ws://127.0.0.1:{port}"), a),
+        None => Err(anyhow!(
+            "{} did not print `listening PORT` (is openpi-client installed for {}?)",
+            script.display(),
+            py.display()
+        )),
+    };
+    // Our own child, stopped by its handle.
+    let _ = child.kill();
+    let _ = child.wait();
+    result
 }

@@ -7,6 +7,7 @@ use anyhow::bail;
 use crate::args::{Cli, Command};
 
 mod bench;
+mod client;
 mod convert;
 mod dataset;
 mod init;
@@ -31,7 +32,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Dataset(c) => dataset::run(c),
         Command::Vlm(c) => vlm::run(c),
         Command::Serve(a) => serve::run(a),
-        Command::Client(_) => not_yet("client", "the policy-server issue"),
+        Command::Client(a) => client::run(a),
         Command::Eval(a) => sim::eval_cmd(a),
         Command::Bench(c) => bench::run(c),
     }

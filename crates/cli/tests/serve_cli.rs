@@ -1,0 +1,148 @@
+//! `bridgevla serve` + `bridgevla client --replay` end to end: a random `tiny` checkpoint from `bridgevla
+//! init`, a small robot dataset written with the data crate's LeRobot writer, the server as its own
+//! process on a free loopback port, and the replay's JSON line (request count, horizon, latency
+//! percentiles, action error over every valid step). A missing episode is a clear error.
+
+use std::io::{Read, Write};
+use std::net::{TcpListener, TcpStream};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use bridgevla_data::episode::{Episode, FrameSource, SourceKind};
+use bridgevla_data::image::RgbImage;
+use bridgevla_data::lerobot::{DatasetMeta, LeRobotWriter};
+use serde_json::Value;
+
+const FRAMES: usize = 10;
+
+fn bridgevla() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_bridgevla"))
+}
+
+fn write_dataset(dir: &Path) {
+    let mut ep = Episode::new(SourceKind::Robot, 15.0, "put the block into the bowl".to_string());
+    for i in 0..FRAMES {
+        let a = i as f32 * 0.1;
+        let (s, c) = (a * 0.5).sin_cos();
+        ep.push_frame(
+            [0.0, -0.3, 0.5, 0.0, 0.0, 0.0, 1.0],
+            [0.1 * a.cos(), 0.1 * a.sin(), 0.4, 0.0, 0.0, s, c],
+            [0.3, 0.02 * i as f32, 0.4, s, 0.0, 0.0, c],
+        );
+    }
+    ep.gripper = Some((0..FRAMES).map(|i| [(i >= 5) as u8 as f32, 0.0]).collect());
+    let frames: Vec<RgbImage> = (0..FRAMES)
+        .map(|i| {
+            RgbImage::new(
+                32,
+                24,
+                (0..32 * 24 * 3).map(|p| ((p + 9 * i) % 251) as u8).collect(),
+            )
+            .unwrap()
+        })
+        .collect();
+    ep.cameras.head = Some(FrameSource::Decoded(frames.clone().into()));
+    ep.cameras.left_wrist = Some(FrameSource::Decoded(frames.into()));
+    let mut w = LeRobotWriter::create(dir, &DatasetMeta::new(SourceKind::Robot, 15.0)).unwrap();
+    w.write_episode(&ep).unwrap();
+    w.finish().unwrap();
+}
+
+/// Stops the server process (ours, by its handle) however the test ends.
+struct Server(Child);
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn healthy(port: u16) -> bool {
+    let Ok(mut s) = TcpStream::connect(("127.0.0.1", port)) else {
+        return false;
+    };
+    let _ = s.set_read_timeout(Some(Duration::from_secs(2)));
+    let mut text = String::new();
+    s.write_all(b"GET /healthz HTTP/1.1\r\nHost: localhost\r\n\r\n")
+        .is_ok()
+        && s.read_to_string(&mut text).is_ok()
+        && text.starts_with("HTTP/1.1 200")
+}
+
+#[test]
+fn client_replays_an_episode_against_bridgevla_serve() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (ckpt, data) = (tmp.path().join("ckpt"), tmp.path().join("data"));
+    let out = bridgevla()
+        .args(["init", "--preset", "tiny", "--out", ckpt.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    write_dataset(&data);
+
+    // A free port: bind one, release it, hand it to the server.
+    let port = TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let _server = Server(
+        bridgevla()
+            .args(["serve", "--checkpoint", ckpt.to_str().unwrap()])
+            .args(["--host", "127.0.0.1", "--port", &port.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !healthy(port) {
+        assert!(Instant::now() < deadline, "the server never became healthy");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+
+    let url = format!("ws://127.0.0.1:{port}");
+    let out = bridgevla()
+        .args(["client", "--server", &url, "--replay", data.to_str().unwrap()])
+        .args(["--max-requests", "4", "--stride", "2", "--json"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: Value = serde_json::from_str(stdout.lines().last().expect("a JSON line")).unwrap();
+    assert_eq!(v["requests"], 4, "{v}");
+    assert_eq!(v["horizon"], 4);
+    assert_eq!(v["action_hz"], 15.0);
+    assert_eq!(v["image_size"], 56);
+    assert_eq!(v["instruction"], "put the block into the bowl");
+    for key in ["round_trip_ms", "infer_ms", "overhead_ms"] {
+        let p = &v[key];
+        let (p50, p90, p99) = (
+            p["p50"].as_f64().unwrap(),
+            p["p90"].as_f64().unwrap(),
+            p["p99"].as_f64().unwrap(),
+        );
+        assert!(p50.is_finite() && p50 <= p90 && p90 <= p99, "{key}: {p}");
+    }
+    assert!(v["round_trip_ms"]["p50"].as_f64().unwrap() > 0.0);
+    // Steps 0, 2, 4, 6 with k = 4 over 10 frames: only step 6's last target (frame 10) is padded.
+    let err = &v["action_error"];
+    assert_eq!(err["steps"], 15, "{err}");
+    for key in ["translation_m", "rotation_rad", "first_step_translation_m"] {
+        let e = err[key].as_f64().unwrap();
+        assert!(e.is_finite() && e > 0.0, "{key}: {err}");
+    }
+    let acc = err["gripper_accuracy"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&acc), "{err}");
+
+    // A missing episode is an error that names it.
+    let out = bridgevla()
+        .args(["client", "--server", &url, "--replay", data.to_str().unwrap()])
+        .args(["--episode", "3", "--json"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && stderr.contains("episode 3"), "{stderr}");
+}
