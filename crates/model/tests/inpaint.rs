@@ -328,8 +328,7 @@ fn malformed_remainders_are_refused_naming_the_key() {
     for (p, needle) in cases {
         let err = policy
             .predict_with(&reqs, &[Some(p)], &n, 0, false)
-            .err()
-            .expect("refused")
+            .expect_err("refused")
             .to_string();
         assert!(err.contains(needle), "{err:?} lacks {needle:?}");
         let key = if needle == "delay" {
@@ -341,8 +340,7 @@ fn malformed_remainders_are_refused_naming_the_key() {
     }
     let err = policy
         .predict_with(&reqs, &[None, None], &n, 0, false)
-        .err()
-        .expect("two remainders for one request")
+        .expect_err("two remainders for one request")
         .to_string();
     assert!(err.contains("one per request"), "{err}");
 }

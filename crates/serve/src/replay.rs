@@ -64,8 +64,9 @@ pub enum ReplayError {
     Data {
         path: PathBuf,
         episode: usize,
+        // Boxed: data and socket errors are large, and this is returned on every path.
         #[source]
-        source: DataError,
+        source: Box<DataError>,
     },
     #[error("episode {episode} of {path}: {reason}")]
     Episode {
@@ -80,7 +81,7 @@ pub enum ReplayError {
         request: usize,
         step: usize,
         #[source]
-        source: ClientError,
+        source: Box<ClientError>,
     },
     #[error("request {request} (step {step}): reply has {got} values in {key}, expected {expected}")]
     Reply {
@@ -180,7 +181,7 @@ pub fn replay(
     let data = |source| ReplayError::Data {
         path: path.clone(),
         episode: e,
-        source,
+        source: Box::new(source),
     };
     let episode_err = |reason: String| ReplayError::Episode {
         path: path.clone(),
@@ -258,7 +259,7 @@ pub fn replay(
         let reply = client.infer(&obs).map_err(|source| ReplayError::Client {
             request: i,
             step: t,
-            source,
+            source: Box::new(source),
         })?;
         let ms = start.elapsed().as_secs_f64() * 1e3;
         rt.push(ms);

@@ -187,7 +187,7 @@ fn delay_zero_pins_nothing_and_a_bad_neighbour_fails_alone() {
     // In one batch, a remainder longer than the horizon fails its own request only.
     let mut c = ModelPolicy::load(&dir, &Device::Cpu).unwrap();
     let out = c.infer_batch(&[observation(Some(remainder(K + 1)), 1), observation(None, 0)]);
-    let err = out[0].as_ref().err().expect("m > k is refused");
+    let err = out[0].as_ref().expect_err("m > k is refused");
     assert!(
         err.starts_with("prev_actions") && err.contains("1 to 4 rows"),
         "{err}"
