@@ -64,14 +64,15 @@ fn model_loop<P: Policy>(mut policy: P, mut jobs: mpsc::Receiver<Job>, max_batch
                 Err(_) => break,
             }
         }
-        let obs: Vec<Observation> = batch.iter().map(|j| j.obs.clone()).collect();
+        // The observations move into the batch (no copy of their images).
+        let (obs, done): (Vec<Observation>, Vec<_>) = batch.into_iter().map(|j| (j.obs, j.done)).unzip();
         let start = Instant::now();
         let mut results = policy.infer_batch(&obs);
         let infer_ms = start.elapsed().as_secs_f64() * 1e3;
-        results.resize_with(batch.len(), || Err("policy returned too few results".into()));
-        for (job, result) in batch.into_iter().zip(results) {
+        results.resize_with(done.len(), || Err("policy returned too few results".into()));
+        for (done, result) in done.into_iter().zip(results) {
             // A client that left mid-request dropped its receiver; its reply is simply discarded.
-            let _ = job.done.send((result, infer_ms));
+            let _ = done.send((result, infer_ms));
         }
     }
 }
@@ -219,15 +220,10 @@ async fn handle_connection(
                 break;
             }
         };
+        // The reply needs only the poses and flags; the images go to the model thread without a copy.
+        let for_reply = reply_context(&obs);
         let (done, result) = oneshot::channel();
-        if jobs
-            .send(Job {
-                obs: obs.clone(),
-                done,
-            })
-            .await
-            .is_err()
-        {
+        if jobs.send(Job { obs, done }).await.is_err() {
             fail(&mut ws, "the model thread has stopped".into()).await;
             break;
         }
@@ -237,7 +233,7 @@ async fn handle_connection(
         };
         let encoded = result
             .map_err(|e| format!("inference failed: {e}"))
-            .and_then(|out| reply(&obs, &out, infer_ms).map_err(|e| e.to_string()))
+            .and_then(|out| reply(&for_reply, &out, infer_ms).map_err(|e| e.to_string()))
             .and_then(|v| wire::encode(&v).map_err(|e| e.to_string()));
         match encoded {
             Ok(bytes) => ws.send(Message::Binary(bytes.into())).await?,
@@ -248,6 +244,25 @@ async fn handle_connection(
         }
     }
     Ok(())
+}
+
+/// What [`reply`] reads of a request (poses and flags), without its images.
+fn reply_context(obs: &Observation) -> Observation {
+    Observation {
+        head: crate::protocol::ImageU8 {
+            height: 0,
+            width: 0,
+            data: Vec::new(),
+        },
+        left_wrist: None,
+        right_wrist: None,
+        prompt: String::new(),
+        eef_pose: obs.eef_pose,
+        return_wrist3d: obs.return_wrist3d,
+        prev_actions: None,
+        delay: obs.delay,
+        inpaint: obs.inpaint,
+    }
 }
 
 /// The error frame of SPEC §9: the message as text, then close 1011.
