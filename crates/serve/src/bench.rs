@@ -3,18 +3,23 @@
 //! is the round trip minus the `server_timing.infer_ms` the server reports for its model call, so the same
 //! client measures both servers the same way (`bridgevla bench serve`).
 //!
+//! [`CheapPolicy`] is the "equally cheap policy" of the comparison: it costs a fixed time per request and
+//! returns zeros, so that our server and openpi's Python design can be compared around the same model cost.
+//!
 //! The observation is deterministic: `views` views of `size × size` RGB, a short prompt and both
 //! end-effector poses, so that the reply carries absolute targets as a robot's would.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use bridgevla_actions::Pose;
 use bridgevla_model::policy::InpaintMask;
 use serde::Serialize;
 
 use crate::client::{ClientError, PolicyClient};
+use crate::protocol::PolicyOutput;
 use crate::protocol::{ImageU8, Observation};
 use crate::replay::Percentiles;
+use crate::server::Policy;
 
 /// How much load to send.
 #[derive(Debug, Clone, Copy)]
@@ -113,4 +118,35 @@ pub fn drive(url: &str, obs: &Observation, cfg: LoadConfig) -> Result<LoadReport
         overhead_ms: Percentiles::of(&overhead),
         requests_per_s: all.len() as f64 / wall.max(1e-9),
     })
+}
+
+/// A policy that costs `per_request` of wall time for every observation of a batch (so batching buys it
+/// nothing, as for openpi's server, which runs one request at a time) and returns zero chunks of horizon k.
+#[derive(Debug, Clone)]
+pub struct CheapPolicy {
+    pub per_request: Duration,
+    pub horizon: usize,
+}
+
+impl Policy for CheapPolicy {
+    fn metadata(&self) -> rmpv::Value {
+        rmpv::Value::Map(vec![
+            ("model".into(), "cheap".into()),
+            ("horizon".into(), rmpv::Value::from(self.horizon as u64)),
+        ])
+    }
+
+    fn infer_batch(&mut self, batch: &[Observation]) -> Vec<Result<PolicyOutput, String>> {
+        std::thread::sleep(self.per_request * batch.len() as u32);
+        batch
+            .iter()
+            .map(|_| {
+                Ok(PolicyOutput {
+                    eef6d: vec![0.0; self.horizon * 12],
+                    gripper: vec![0.0; self.horizon * 2],
+                    wrist3d: None,
+                })
+            })
+            .collect()
+    }
 }

@@ -2,10 +2,11 @@
 //! each is one JSON object (SPEC §8).
 //!
 //! `bench serve` measures our server (in this process, the random-weight preset behind it) with one
-//! sequential client and then `--clients` concurrent ones; with `--python`, it then starts
+//! sequential client and then `--clients` concurrent ones; then our server around [`CheapPolicy`], a
+//! policy that only costs the model's median time per request; with `--python`, then
 //! `tools/serve/openpi_style_server.py` (openpi's `WebsocketPolicyServer` design: `websockets` +
-//! `openpi_client.msgpack_numpy`) around a policy that costs the median model time just measured, and
-//! drives it with the same client and observation, so both overheads come from one run on one machine.
+//! `openpi_client.msgpack_numpy`) around the same cheap policy, driven by the same client and observation,
+//! so both overheads come from one run on one machine and the ratios compare server designs only.
 
 use std::process::ExitCode;
 
@@ -18,10 +19,11 @@ use bridgevla_model::qwen2_5_vl::config::Qwen25VlConfig;
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
+use std::time::Duration;
 
 use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
 use bridgevla_model::policy::random_inference_policy;
-use bridgevla_serve::bench::{LoadConfig, LoadReport, bench_observation, drive};
+use bridgevla_serve::bench::{CheapPolicy, LoadConfig, LoadReport, bench_observation, drive};
 use bridgevla_serve::{ModelPolicy, ServerConfig, spawn};
 use serde_json::json;
 
@@ -87,24 +89,19 @@ fn bench_serve(a: BenchServeArgs, device: &candle_core::Device) -> anyhow::Resul
     let policy = random_inference_policy(&a.preset, device)?;
     let horizon = policy.cfg.horizon;
     let normalizer = Normalizer::new(NormStatsFile::default(), NormMode::Quantile);
-    let server = spawn(
-        "127.0.0.1:0",
-        ModelPolicy::new(policy, normalizer),
-        ServerConfig::default(),
-    )
-    .context("starting the server on loopback")?;
-    let url = format!("ws://{}", server.local_addr);
-    let ours = load_runs(&url, &a);
-    server.shutdown();
-    let (seq, conc) = ours?;
+    let (model_seq, model_conc) =
+        serve_and_load(ModelPolicy::new(policy, normalizer), &a).context("the model behind our server")?;
 
+    // The cheap policy costs what the model just cost per request (sequential median), behind both servers.
+    let infer_ms = model_seq.infer_ms.map_or(0.0, |p| p.p50);
+    let cheap = CheapPolicy {
+        per_request: Duration::from_secs_f64(infer_ms / 1e3),
+        horizon,
+    };
+    let (cheap_seq, cheap_conc) = serve_and_load(cheap, &a).context("the cheap policy behind our server")?;
     let python = match &a.python {
         None => None,
-        Some(py) => {
-            // The cheap policy costs what the model just cost per request (sequential median).
-            let infer_ms = seq.infer_ms.map_or(0.0, |p| p.p50);
-            Some(python_runs(py, a.python_server.clone(), infer_ms, horizon, &a)?)
-        }
+        Some(py) => Some(python_runs(py, a.python_server.clone(), infer_ms, horizon, &a)?),
     };
     let ratio = |num: Option<f64>, den: Option<f64>| match (num, den) {
         (Some(n), Some(d)) if d > 0.0 => json!(n / d),
@@ -119,14 +116,28 @@ fn bench_serve(a: BenchServeArgs, device: &candle_core::Device) -> anyhow::Resul
         "preset": a.preset,
         "image_size": a.image_size,
         "views": a.views,
-        "bridgevla": {"sequential": seq, "concurrent": conc},
+        "model_infer_ms_p50": infer_ms,
+        "bridgevla_model": {"sequential": model_seq, "concurrent": model_conc},
+        "bridgevla_cheap": {"sequential": cheap_seq, "concurrent": cheap_conc},
         "openpi_python": python.as_ref().map(|(s, c)| json!({"sequential": s, "concurrent": c})),
-        // How many times more overhead per request openpi's design adds than ours (> 1: ours is leaner).
-        "overhead_ratio_p50": ratio(py_seq.and_then(p50), p50(&seq)),
-        // Requests/s of ours over openpi's, sequential and with concurrent clients.
-        "throughput_ratio_sequential": ratio(Some(seq.requests_per_s), py_seq.map(|r| r.requests_per_s)),
-        "throughput_ratio_concurrent": ratio(Some(conc.requests_per_s), py_conc.map(|r| r.requests_per_s)),
+        // Both around the same cheap policy: how many times more overhead per request openpi's design adds
+        // than ours (> 1: ours is leaner), and our requests/s over theirs.
+        "overhead_ratio_p50": ratio(py_seq.and_then(p50), p50(&cheap_seq)),
+        "throughput_ratio_sequential": ratio(Some(cheap_seq.requests_per_s), py_seq.map(|r| r.requests_per_s)),
+        "throughput_ratio_concurrent": ratio(Some(cheap_conc.requests_per_s), py_conc.map(|r| r.requests_per_s)),
     }))
+}
+
+/// Serves `policy` on loopback in this process for one sequential and one concurrent run.
+fn serve_and_load<P: bridgevla_serve::Policy>(
+    policy: P,
+    a: &BenchServeArgs,
+) -> anyhow::Result<(LoadReport, LoadReport)> {
+    let server =
+        spawn("127.0.0.1:0", policy, ServerConfig::default()).context("starting the server on loopback")?;
+    let runs = load_runs(&format!("ws://{}", server.local_addr), a);
+    server.shutdown();
+    runs
 }
 
 /// Starts the Python server, waits for the port it prints, runs the same load, and stops it.
