@@ -1,7 +1,9 @@
 //! `bridgevla serve` + `bridgevla client --replay` end to end: a random `tiny` checkpoint from `bridgevla
 //! init`, a small robot dataset written with the data crate's LeRobot writer, the server as its own
 //! process on a free loopback port, and the replay's JSON line (request count, horizon, latency
-//! percentiles, action error over every valid step). A missing episode is a clear error.
+//! percentiles, action error over every valid step). A missing episode is a clear error. `bench serve`
+//! prints its JSON line (structure only: timings are never asserted), with the Python server where
+//! `BRIDGEVLA_PYTHON` has openpi-client.
 
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
@@ -145,4 +147,57 @@ fn client_replays_an_episode_against_bridgevla_serve() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && stderr.contains("episode 3"), "{stderr}");
+}
+
+#[test]
+fn bench_serve_prints_one_json_line() {
+    let py = std::env::var("BRIDGEVLA_PYTHON").ok().filter(|py| {
+        Command::new(py)
+            .args(["-c", "import openpi_client, websockets"])
+            .output()
+            .is_ok_and(|o| o.status.success())
+    });
+    let mut cmd = bridgevla();
+    cmd.args([
+        "bench",
+        "serve",
+        "--preset",
+        "tiny",
+        "--requests",
+        "8",
+        "--clients",
+        "2",
+    ])
+    .args(["--image-size", "32", "--json"]);
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../tools/serve/openpi_style_server.py"
+    );
+    if let Some(py) = &py {
+        cmd.args(["--python", py, "--python-server", script]);
+    } else {
+        eprintln!("openpi-client is not installed for BRIDGEVLA_PYTHON: benchmarking our server only");
+    }
+    let out = cmd.output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let v: Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    let mut sides = vec!["bridgevla_model", "bridgevla_cheap"];
+    if py.is_some() {
+        sides.push("openpi_python");
+        assert!(
+            v["overhead_ratio_p50"].as_f64().is_some_and(f64::is_finite),
+            "{v}"
+        );
+    }
+    for side in sides {
+        for (run, clients) in [("sequential", 1), ("concurrent", 2)] {
+            let r = &v[side][run];
+            assert_eq!(r["requests"], 8, "{side} {run}: {r}");
+            assert_eq!(r["clients"], clients);
+            assert!(
+                r["overhead_ms"]["p50"].as_f64().is_some() && r["requests_per_s"].as_f64().unwrap() > 0.0
+            );
+        }
+    }
 }

@@ -8,6 +8,13 @@
 //!
 //! The observation is deterministic: `views` views of `size × size` RGB, a short prompt and both
 //! end-effector poses, so that the reply carries absolute targets as a robot's would.
+//!
+//! ```
+//! use bridgevla_serve::bench::bench_observation;
+//! let obs = bench_observation(8, 2);
+//! assert_eq!((obs.head.height, obs.head.width, obs.head.data.len()), (8, 8, 8 * 8 * 3));
+//! assert!(obs.left_wrist.is_some() && obs.right_wrist.is_none() && obs.eef_pose.is_some());
+//! ```
 
 use std::time::{Duration, Instant};
 
