@@ -11,7 +11,8 @@
 //!   loader for Hugging Face folders, tokenizer + chat template, greedy generation, benchmarks).
 //! - [`policy`]: the bridging VLA — the action expert sharing each attention layer with the LLM, the
 //!   `wrist3d → eef6d → gripper` suffix with its masks, flow matching, cached sampling, the small tokenizer
-//!   of the `tiny` / `sim-s` presets, checkpoint folders and `init`.
+//!   of the `tiny` / `sim-s` presets, checkpoint folders and `init`, and real-time chunking as inpainting
+//!   inside the sampler ([`policy::inpaint`]).
 
 pub mod error;
 pub mod layers;
