@@ -176,6 +176,14 @@ fn pose(req: &Value, key: &str) -> Result<Option<Pose>, RequestError> {
         }
         .into());
     };
+    // Replies are f32: a pose beyond f32's range (found by the fuzzer: z = −9e61 m) would come back as
+    // infinite absolute targets, so it is refused here like any other non-finite value.
+    if let Some(v) = values.iter().find(|v| !(**v as f32).is_finite()) {
+        return Err(RequestError::BadValue {
+            key: key.into(),
+            message: format!("{v:e} is not a finite f32 (expected xyz + quaternion xyzw)"),
+        });
+    }
     Pose::from_xyz_quat(&values)
         .map(Some)
         .map_err(|e| RequestError::BadValue {

@@ -171,6 +171,25 @@ fn bad_requests_get_an_error_frame_and_the_server_keeps_serving() {
         }),
         "eef_pose/left",
     );
+    // Finite in f64 but not in the f32 reply (a fuzzer find).
+    expect_error(
+        &url,
+        request_with(|m| {
+            let mut pose = vec![0.0f64; 7];
+            pose[2] = -9e61;
+            pose[6] = 1.0;
+            let data = pose.iter().flat_map(|v| v.to_le_bytes()).collect();
+            let mut a = NdArray::from_u8(vec![7], data);
+            a.dtype = wire::DType::F64;
+            set(m, "observation/eef_pose/left", a.to_value());
+            set(
+                m,
+                "observation/eef_pose/right",
+                NdArray::from_f32(vec![7], &[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]).to_value(),
+            );
+        }),
+        "observation/eef_pose/left: -9e61 is not a finite f32",
+    );
     // Data shorter than its declared shape.
     let mut short = NdArray::from_u8(vec![8, 8, 3], vec![0; 8 * 8 * 3]);
     short.data.truncate(10);
