@@ -175,7 +175,7 @@ fn bad_requests_get_an_error_frame_and_the_server_keeps_serving() {
     expect_error(
         &url,
         request_with(|m| {
-            let mut pose = vec![0.0f64; 7];
+            let mut pose = [0.0f64; 7];
             pose[2] = -9e61;
             pose[6] = 1.0;
             let data = pose.iter().flat_map(|v| v.to_le_bytes()).collect();
