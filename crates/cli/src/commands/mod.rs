@@ -8,6 +8,7 @@ use crate::args::{Cli, Command};
 
 mod alignment;
 mod bench;
+mod client;
 mod convert;
 mod dataset;
 mod init;
@@ -32,7 +33,7 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Dataset(c) => dataset::run(c),
         Command::Vlm(c) => vlm::run(c),
         Command::Serve(a) => serve::run(a),
-        Command::Client(_) => not_yet("client", "the policy-server issue"),
+        Command::Client(a) => client::run(a),
         Command::Eval(a) => sim::eval_cmd(a),
         Command::Bench(c) => bench::run(c),
     }
