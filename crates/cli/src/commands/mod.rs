@@ -2,8 +2,6 @@
 
 use std::process::ExitCode;
 
-use anyhow::bail;
-
 use crate::args::{Cli, Command};
 
 mod alignment;
@@ -37,9 +35,4 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Eval(a) => sim::eval_cmd(a),
         Command::Bench(c) => bench::run(c),
     }
-}
-
-/// A subcommand whose implementation lands with a later issue: say so plainly and fail.
-fn not_yet(name: &str, owner: &str) -> anyhow::Result<ExitCode> {
-    bail!("`bridgevla {name}` is not implemented yet; it lands with {owner}")
 }
