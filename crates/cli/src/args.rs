@@ -265,6 +265,7 @@ pub struct VlmGenerateArgs {
 
 #[derive(Debug, Args)]
 pub struct ServeArgs {
+    /// A policy checkpoint folder, or a training run folder (its newest checkpoint).
     #[arg(long)]
     pub checkpoint: PathBuf,
     #[arg(long, default_value = "0.0.0.0")]
@@ -300,7 +301,8 @@ pub struct ClientArgs {
 
 #[derive(Debug, Args)]
 pub struct EvalArgs {
-    /// A policy checkpoint folder, or `expert` for the scripted experts (a check of the benchmark itself).
+    /// A policy checkpoint folder (or a training run folder: its newest checkpoint), or `expert` for the
+    /// scripted experts (a check of the benchmark itself).
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// Task names (comma-separated), `paper` for the paper's 15 tasks, or `all`; default: the 15.

@@ -9,7 +9,9 @@ use crate::args::ServeArgs;
 
 pub fn run(a: ServeArgs) -> anyhow::Result<ExitCode> {
     let device = bridgevla_model::default_device().context("opening the compute device")?;
-    let policy = ModelPolicy::load(&a.checkpoint, &device)
+    // A training run folder stands for its newest checkpoint.
+    let checkpoint = bridgevla_train::trainer::resolve_checkpoint(&a.checkpoint)?;
+    let policy = ModelPolicy::load(&checkpoint, &device)
         .map_err(|e| anyhow!(e))
         .context("loading the policy")?;
     let addr = format!("{}:{}", a.host, a.port);
@@ -17,7 +19,7 @@ pub fn run(a: ServeArgs) -> anyhow::Result<ExitCode> {
         spawn(&addr, policy, ServerConfig::default()).with_context(|| format!("listening on {addr}"))?;
     eprintln!(
         "serving {} on ws://{} (GET /healthz for health)",
-        a.checkpoint.display(),
+        checkpoint.display(),
         server.local_addr
     );
     server.wait();
