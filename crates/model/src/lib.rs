@@ -24,5 +24,11 @@ pub use error::{ModelError, Result};
 
 /// The GPU when this crate was built with `cuda` and one is present, else the CPU.
 pub fn default_device() -> Result<candle_core::Device> {
-    Ok(candle_core::Device::cuda_if_available(0)?)
+    device_for(0)
+}
+
+/// GPU `ordinal` when this crate was built with `cuda` and GPUs are present, else the CPU (data-parallel
+/// ranks on one node each take their own GPU).
+pub fn device_for(ordinal: usize) -> Result<candle_core::Device> {
+    Ok(candle_core::Device::cuda_if_available(ordinal)?)
 }

@@ -9,6 +9,7 @@ use bridgevla_actions::rng::CounterRng;
 use bridgevla_actions::{ActionChunk, SourceKind};
 use bridgevla_data::image::RgbImage;
 use bridgevla_data::loader::Sample;
+use bridgevla_model::layers::autocast;
 use bridgevla_model::policy::PolicyBundle;
 use candle_core::Device;
 use serde::Serialize;
@@ -16,6 +17,7 @@ use serde::Serialize;
 use crate::error::Result;
 use crate::objective::DrawSettings;
 use crate::optim::{AdamW, AdamWConfig};
+use crate::recipe::Precision;
 use crate::targets::Binding;
 use crate::trainer::{micro_step, params_of};
 
@@ -29,6 +31,7 @@ pub struct TrainStepBench {
     pub optimizer_ms: f64,
     pub batch: usize,
     pub kv_repeat: usize,
+    pub precision: Precision,
     pub iters: usize,
 }
 
@@ -82,9 +85,11 @@ pub fn bench_train_step(
     preset: &str,
     batch: usize,
     kv_repeat: usize,
+    precision: Precision,
     iters: usize,
     device: &Device,
 ) -> Result<TrainStepBench> {
+    let _autocast = autocast(precision.compute_dtype());
     let bundle = PolicyBundle::init(preset, None, device)?;
     let cfg = bundle.policy.cfg.clone();
     let mut opt = AdamW::new(params_of(&bundle)?, AdamWConfig::default())?;
@@ -126,6 +131,7 @@ pub fn bench_train_step(
         optimizer_ms: median(opt_t),
         batch,
         kv_repeat,
+        precision,
         iters,
     })
 }

@@ -2,8 +2,9 @@
 //! `MASTER_ADDR`, `MASTER_PORT` variables, and an all-reduce (sum) of gradient buffers over it.
 //!
 //! On CPU the reduction itself runs over TCP: rank 0 receives every rank's buffer, adds them in rank order and
-//! sends the sum back, so every rank gets bit-identical gradients whatever the arrival order. (With NCCL on
-//! GPUs the same rendezvous carries NCCL's unique id and the reduction runs on the devices.)
+//! sends the sum back, so every rank gets bit-identical gradients whatever the arrival order. With NCCL on
+//! GPUs (feature `nccl`, see [`crate::nccl`]) the same rendezvous carries NCCL's unique id and the reduction
+//! runs device to device.
 //!
 //! Because the batch loss is Σ w·loss / B_global (SPEC §5), the sum of the ranks' gradients is the gradient
 //! of the global batch: N processes with B/N samples each step exactly like one process with B.
@@ -12,6 +13,7 @@ use std::io::{self, Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::time::{Duration, Instant};
 
+use candle_core::Tensor;
 use thiserror::Error;
 
 #[derive(Debug, Error)]
@@ -22,6 +24,10 @@ pub enum DistError {
     Connect { addr: String, source: io::Error },
     #[error("all-reduce: {0}")]
     Io(#[from] io::Error),
+    #[error("all-reduce: {0}")]
+    Candle(#[from] candle_core::Error),
+    #[error("NCCL: {0}")]
+    Nccl(String),
     #[error("all-reduce: rank {rank} sent {got} values, expected {expected}")]
     Length {
         rank: usize,
@@ -35,6 +41,8 @@ pub enum DistError {
 pub struct WorldConfig {
     pub rank: usize,
     pub world_size: usize,
+    /// This process's GPU on its node (`LOCAL_RANK`; default: the rank, as on a single node).
+    pub local_rank: usize,
     pub master_addr: String,
     pub master_port: u16,
 }
@@ -45,12 +53,14 @@ impl WorldConfig {
         WorldConfig {
             rank: 0,
             world_size: 1,
+            local_rank: 0,
             master_addr: "127.0.0.1".into(),
             master_port: 0,
         }
     }
 
-    /// From `RANK`, `WORLD_SIZE`, `MASTER_ADDR`, `MASTER_PORT`; a single process when `WORLD_SIZE` is unset.
+    /// From `RANK`, `WORLD_SIZE`, `LOCAL_RANK`, `MASTER_ADDR`, `MASTER_PORT`; a single process when
+    /// `WORLD_SIZE` is unset.
     pub fn from_env() -> Result<Self, DistError> {
         Self::from_vars(|var| std::env::var(var).ok())
     }
@@ -83,9 +93,14 @@ impl WorldConfig {
             var: "MASTER_PORT",
             message: format!("{master_port} is not a port"),
         })?;
+        let local_rank = match get("LOCAL_RANK") {
+            Some(v) => parse("LOCAL_RANK", Some(v))?,
+            None => rank,
+        };
         Ok(WorldConfig {
             rank,
             world_size,
+            local_rank,
             master_addr: get("MASTER_ADDR").unwrap_or("127.0.0.1".into()),
             master_port,
         })
@@ -97,6 +112,9 @@ pub struct Collective {
     rank: usize,
     world_size: usize,
     peers: Vec<TcpStream>,
+    /// The device-to-device path, once [`Collective::use_nccl`] set it up.
+    #[cfg(feature = "nccl")]
+    nccl: Option<crate::nccl::NcclComm>,
 }
 
 fn write_f32s(s: &mut TcpStream, values: &[f32]) -> io::Result<()> {
@@ -169,6 +187,8 @@ impl Collective {
             rank: world.rank,
             world_size: world.world_size,
             peers,
+            #[cfg(feature = "nccl")]
+            nccl: None,
         })
     }
 
@@ -178,6 +198,52 @@ impl Collective {
 
     pub fn world_size(&self) -> usize {
         self.world_size
+    }
+
+    /// From now on, reduces tensors on `device` over NCCL (rank 0's unique id travels over this rendezvous).
+    #[cfg(feature = "nccl")]
+    pub fn use_nccl(&mut self, device: &candle_core::Device) -> Result<(), DistError> {
+        if self.world_size > 1 {
+            self.nccl = Some(crate::nccl::NcclComm::connect(self, device)?);
+        }
+        Ok(())
+    }
+
+    /// The sum of a 1-D f32 tensor over all ranks: device to device over NCCL where set up, else through
+    /// the host with [`Collective::all_reduce_sum`].
+    pub fn all_reduce_tensor(&mut self, t: &Tensor) -> Result<Tensor, DistError> {
+        if self.world_size == 1 {
+            return Ok(t.clone());
+        }
+        #[cfg(feature = "nccl")]
+        if let Some(nccl) = &self.nccl {
+            return nccl.all_reduce_sum(t);
+        }
+        let mut values = t.to_vec1::<f32>()?;
+        self.all_reduce_sum(&mut values)?;
+        Ok(Tensor::from_vec(values, t.dims(), t.device())?)
+    }
+
+    /// Sends rank 0's `bytes` to every rank (replacing theirs).
+    pub fn broadcast_bytes(&mut self, bytes: &mut Vec<u8>) -> Result<(), DistError> {
+        if self.rank == 0 {
+            for peer in &mut self.peers {
+                peer.write_all(&(bytes.len() as u64).to_le_bytes())?;
+                peer.write_all(bytes)?;
+            }
+        } else if let Some(peer) = self.peers.first_mut() {
+            let mut len = [0u8; 8];
+            peer.read_exact(&mut len)?;
+            let n = u64::from_le_bytes(len);
+            if n > 1 << 20 {
+                return Err(DistError::Io(io::Error::other(format!(
+                    "broadcast of {n} bytes: not a bridgevla rank 0"
+                ))));
+            }
+            bytes.resize(n as usize, 0);
+            peer.read_exact(bytes)?;
+        }
+        Ok(())
     }
 
     /// Replaces `values` by the sum over all ranks, bit-identical on every rank.

@@ -15,6 +15,7 @@
 //! - [`metrics`] — `metrics.jsonl`, safe across crashes and resumes.
 //! - [`plots`] — PNG loss curves per component.
 //! - [`distributed`] — the `RANK`/`WORLD_SIZE` rendezvous and a TCP all-reduce for data-parallel training.
+//! - `nccl` (feature `nccl`) — the same all-reduce device to device over NCCL on GPUs.
 //!
 //! - [`recipe`] — the TOML recipes of the three stages and their ablations (`base` + overrides).
 //! - [`objective`] — the flow-matching and next-token losses of one forward pass, `Σ w·loss / B_global`.
@@ -27,6 +28,8 @@ pub mod checkpoint;
 pub mod distributed;
 pub mod error;
 pub mod metrics;
+#[cfg(feature = "nccl")]
+pub mod nccl;
 pub mod objective;
 pub mod optim;
 pub mod recipe;

@@ -137,6 +137,27 @@ impl Default for OptimRecipe {
     }
 }
 
+/// What the forward and backward products run in. The variables, the optimizer state and the checkpoints
+/// are f32 either way.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    #[default]
+    F32,
+    /// bf16 autocast with f32 master weights (GPUs; on a CPU it is slower than f32).
+    Bf16,
+}
+
+impl Precision {
+    /// The autocast dtype of the products (None: full f32).
+    pub fn compute_dtype(self) -> Option<candle_core::DType> {
+        match self {
+            Precision::F32 => None,
+            Precision::Bf16 => Some(candle_core::DType::BF16),
+        }
+    }
+}
+
 /// Checkpointing.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -251,6 +272,8 @@ pub struct TrainRecipe {
     pub norm_stats: Option<PathBuf>,
     #[serde(default)]
     pub optim: OptimRecipe,
+    #[serde(default)]
+    pub precision: Precision,
     #[serde(default)]
     pub checkpoint: CheckpointRecipe,
     #[serde(default = "d_log")]

@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
 use bridgevla_data::loader::{Loader, LoaderConfig, Sample};
 use bridgevla_data::stats::pooled_stats;
+use bridgevla_model::layers::autocast;
 use bridgevla_model::policy::{BridgePolicy, PolicyBundle};
 use candle_core::{Device, Tensor, Var};
 use indicatif::ProgressBar;
@@ -176,7 +177,7 @@ impl Trainer {
     /// Sets up a run: resumes from the newest checkpoint of the run folder when `resume` is set and one
     /// exists; otherwise starts from the recipe's `init` (and refuses a run folder that has checkpoints).
     pub fn new(recipe: TrainRecipe, world: &WorldConfig, resume: bool) -> Result<Self> {
-        let device = bridgevla_model::default_device()?;
+        let device = bridgevla_model::device_for(world.local_rank)?;
         let split = recipe.split(world.world_size)?;
         let ckpts = CheckpointDir::new(recipe.out.join("checkpoints"), recipe.checkpoint.keep_last);
         let latest = ckpts.latest().map_err(|e| TrainError::io(ckpts.root(), e))?;
@@ -252,7 +253,12 @@ impl Trainer {
             _ => (0, 0),
         };
 
-        let collective = Collective::connect(world, Duration::from_secs(600))?;
+        #[allow(unused_mut)] // mutated only with `nccl`
+        let mut collective = Collective::connect(world, Duration::from_secs(600))?;
+        #[cfg(feature = "nccl")]
+        if device.is_cuda() {
+            collective.use_nccl(&device)?;
+        }
         std::fs::create_dir_all(&recipe.out).map_err(|e| TrainError::io(&recipe.out, e))?;
         if collective.rank() == 0 {
             let p = recipe.out.join("recipe.toml");
@@ -419,6 +425,7 @@ impl Trainer {
     /// The gradient of the global batch's loss (accumulated over this rank's micro-batches and summed
     /// over ranks), with the loss parts and `Σ w·loss / B_global`.
     pub fn gradients(&mut self, inputs: &StepInputs) -> Result<(Grads, LossParts, f64, StepTimes)> {
+        let _autocast = autocast(self.recipe.precision.compute_dtype());
         let b_global = (self.recipe.batch_size + self.recipe.vl_batch_size) as f64;
         let params: Vec<(String, Var)> = self.opt.params().to_vec();
         let mut grads: Option<Grads> = None;
@@ -493,7 +500,8 @@ impl Trainer {
         Ok(outcome)
     }
 
-    /// Sums gradients (with which parameters got one anywhere), losses and loss parts over the ranks.
+    /// Sums gradients (with which parameters got one anywhere), losses and loss parts over the ranks, as
+    /// one flat f32 buffer on the parameters' device: `[present flags | gradients | loss parts, loss]`.
     fn all_reduce(
         &mut self,
         params: &[(String, Var)],
@@ -501,34 +509,40 @@ impl Trainer {
         parts: LossParts,
         loss: f64,
     ) -> Result<(Grads, LossParts, f64)> {
-        let mut flat: Vec<f32> = grads
-            .0
-            .iter()
-            .map(|g| if g.is_some() { 1.0 } else { 0.0 })
-            .collect();
+        let device = params
+            .first()
+            .map(|(_, v)| v.device().clone())
+            .unwrap_or(Device::Cpu);
+        let present: Vec<f32> = grads.0.iter().map(|g| g.is_some() as u8 as f32).collect();
+        let mut tail: Vec<f32> = parts.to_vec().iter().map(|v| *v as f32).collect();
+        tail.push(loss as f32);
+        let mut pieces = Vec::with_capacity(params.len() + 2);
+        pieces.push(Tensor::from_vec(present, params.len(), &device)?);
         for ((_, var), g) in params.iter().zip(&grads.0) {
-            match g {
-                Some(g) => flat.extend(g.flatten_all()?.to_vec1::<f32>()?),
-                None => flat.extend(std::iter::repeat_n(0.0, var.elem_count())),
-            }
-        }
-        let tail = flat.len();
-        flat.extend(parts.to_vec().iter().map(|v| *v as f32));
-        flat.push(loss as f32);
-        self.collective.all_reduce_sum(&mut flat)?;
-        let mut offset = params.len();
-        let mut out = Vec::with_capacity(params.len());
-        for (i, (_, var)) in params.iter().enumerate() {
-            let n = var.elem_count();
-            let slice = &flat[offset..offset + n];
-            offset += n;
-            out.push(if flat[i] > 0.0 {
-                Some(Tensor::from_slice(slice, var.dims(), var.device())?)
-            } else {
-                None
+            pieces.push(match g {
+                Some(g) => g.flatten_all()?,
+                None => Tensor::zeros(var.elem_count(), candle_core::DType::F32, &device)?,
             });
         }
-        let rest: Vec<f64> = flat[tail..].iter().map(|v| *v as f64).collect();
+        let tail_len = tail.len();
+        pieces.push(Tensor::from_vec(tail, tail_len, &device)?);
+        let flat = self.collective.all_reduce_tensor(&Tensor::cat(&pieces, 0)?)?;
+
+        let present = flat.narrow(0, 0, params.len())?.to_vec1::<f32>()?;
+        let mut offset = params.len();
+        let mut out = Vec::with_capacity(params.len());
+        for ((_, var), got) in params.iter().zip(&present) {
+            let n = var.elem_count();
+            let g = flat.narrow(0, offset, n)?.reshape(var.dims())?;
+            offset += n;
+            out.push((*got > 0.0).then_some(g));
+        }
+        let rest: Vec<f64> = flat
+            .narrow(0, offset, tail_len)?
+            .to_vec1::<f32>()?
+            .iter()
+            .map(|v| *v as f64)
+            .collect();
         let parts = LossParts::from_slice(&rest);
         let loss = rest.last().copied().unwrap_or(f64::NAN);
         Ok((Grads(out), parts, loss))

@@ -41,9 +41,8 @@ fn train(rows: std::ops::Range<usize>, collective: Option<&mut Collective>) -> V
         let mut grads = Grads::from_store(&loss.backward().unwrap(), opt.params());
         if let Some(c) = collective.as_deref_mut() {
             let g = grads.0[0].take().unwrap();
-            let mut flat: Vec<f32> = g.flatten_all().unwrap().to_vec1().unwrap();
-            c.all_reduce_sum(&mut flat).unwrap();
-            grads.0[0] = Some(Tensor::from_vec(flat, g.dims(), &dev).unwrap());
+            let sum = c.all_reduce_tensor(&g.flatten_all().unwrap()).unwrap();
+            grads.0[0] = Some(sum.reshape(g.dims()).unwrap());
         }
         opt.step(&grads, 0.05).unwrap();
     }
@@ -59,6 +58,14 @@ fn dist_worker() {
     let world = WorldConfig::from_env().unwrap();
     let half = BATCH / world.world_size;
     let mut c = Collective::connect(&world, Duration::from_secs(20)).unwrap();
+    // What carries NCCL's unique id on GPUs: rank 0's bytes replace everyone's.
+    let mut id = if world.rank == 0 {
+        (0..128u8).collect()
+    } else {
+        vec![7u8; 3]
+    };
+    c.broadcast_bytes(&mut id).unwrap();
+    assert_eq!(id, (0..128u8).collect::<Vec<_>>());
     let w = train(world.rank * half..(world.rank + 1) * half, Some(&mut c));
     std::fs::write(out, serde_json::to_string(&w).unwrap()).unwrap();
 }
@@ -117,6 +124,9 @@ fn environment_is_parsed_and_errors_name_the_variable() {
         (w.rank, w.world_size, w.master_addr.as_str(), w.master_port),
         (3, 4, "10.1.2.3", 1234)
     );
+    assert_eq!(w.local_rank, 3, "one node: the GPU is the rank");
+    let w = WorldConfig::from_vars(vars(&[("WORLD_SIZE", "4"), ("RANK", "3"), ("LOCAL_RANK", "1")])).unwrap();
+    assert_eq!((w.rank, w.local_rank), (3, 1));
     let err = WorldConfig::from_vars(vars(&[("WORLD_SIZE", "2")])).unwrap_err();
     assert!(err.to_string().starts_with("RANK"), "{err}");
     let err = WorldConfig::from_vars(vars(&[("WORLD_SIZE", "2"), ("RANK", "2")])).unwrap_err();

@@ -398,3 +398,47 @@ fn binding_draws_follow_their_probabilities_and_only_for_robot_samples() {
         assert_eq!(t, [Component::Wrist3d, Component::Gripper].into_iter().collect());
     }
 }
+
+#[test]
+fn bf16_autocast_keeps_f32_master_weights_and_gradients_close_to_f32() {
+    let d = data();
+    let run = |out: &str, precision: &str| {
+        let o = tiny(
+            &d,
+            out,
+            &[&d.robot, &d.human_lab],
+            &[format!("precision={precision:?}"), FROM_VLM.into()],
+        );
+        let r = TrainRecipe::load(&recipes().join("stage2_cotrain.toml"), &o).unwrap();
+        let mut t = Trainer::new(r, &single(), false).unwrap();
+        let inputs = t.next_inputs().unwrap();
+        let (g, _, loss, _) = t.gradients(&inputs).unwrap();
+        let outcome = t.train_step(&inputs).unwrap();
+        assert!(outcome.applied);
+        let ckpt = t.save_checkpoint().unwrap().unwrap();
+        (g, loss, weights(&ckpt))
+    };
+    let (g32, l32, _) = run("f32", "f32");
+    let (g16, l16, w16) = run("bf16", "bf16");
+    // The products really ran in bf16 (a no-op autocast would match f32 bit for bit) ...
+    assert!(l16 != l32, "bf16 loss {l16} is identical to f32's");
+    assert!((l16 - l32).abs() <= 3e-2 * l32.abs(), "{l16} vs {l32}");
+    // ... while every trainable tensor still got an f32 gradient, close in direction to f32's.
+    let (mut dot, mut n32, mut n16) = (0f64, 0f64, 0f64);
+    for (a, b) in g32.0.iter().zip(&g16.0) {
+        assert_eq!(a.is_some(), b.is_some());
+        let (Some(a), Some(b)) = (a, b) else { continue };
+        assert_eq!(b.dtype(), candle_core::DType::F32);
+        let a = a.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for (x, y) in a.iter().zip(&b) {
+            dot += (*x as f64) * (*y as f64);
+            n32 += (*x as f64).powi(2);
+            n16 += (*y as f64).powi(2);
+        }
+    }
+    let cosine = dot / (n32.sqrt() * n16.sqrt());
+    assert!(cosine > 0.99, "gradient cosine bf16 vs f32: {cosine}");
+    // The optimizer updated f32 master weights, and the checkpoint holds them.
+    assert!(w16.values().all(|t| t.dtype() == candle_core::DType::F32));
+}

@@ -54,6 +54,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
             &a.preset,
             a.batch,
             a.kv_repeat,
+            a.precision,
             a.iters,
             &device,
         )?)?,

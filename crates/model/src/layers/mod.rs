@@ -7,9 +7,11 @@
 //!
 //! Every large product (each [`Linear`], attention's scores and values) goes through
 //! [`gemm::matmul`]: our AVX-512 f32 GEMM on the CPU, a candle op with its own backward pass, and
-//! candle's matmul elsewhere (CUDA, other dtypes, CPUs without AVX-512F).
+//! candle's matmul elsewhere (CUDA, other dtypes, CPUs without AVX-512F), and in bf16 inside an
+//! [`autocast`] scope (mixed-precision training on GPUs).
 
 pub mod attention;
+pub mod autocast;
 pub mod gemm;
 pub mod linear;
 pub mod mlp;
@@ -18,6 +20,7 @@ pub mod rotary;
 pub mod softmax;
 
 pub use attention::{causal_mask, scaled_dot_product_attention};
+pub use autocast::{AutocastGuard, autocast};
 pub use gemm::matmul;
 pub use linear::Linear;
 pub use mlp::SwiGlu;

@@ -103,6 +103,14 @@ fn cpu_supported() -> bool {
 /// `a · b` over the last two dimensions (see the module doc): our kernel where it applies, else
 /// candle's `Tensor::matmul`.
 pub fn matmul(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
+    if let Some(low) = super::autocast::compute_dtype()
+        && a.dtype() == DType::F32
+        && b.dtype() == DType::F32
+        && low != DType::F32
+    {
+        // Autocast: the product in `low`, the result (and so the gradient into `a`, `b`) in f32.
+        return a.to_dtype(low)?.matmul(&b.to_dtype(low)?)?.to_dtype(DType::F32);
+    }
     if !uses_kernel(a, b) {
         return a.matmul(b);
     }
