@@ -160,13 +160,17 @@ fn load_tensors(path: &Path, device: &Device) -> Result<HashMap<String, Tensor>>
     })
 }
 
-pub(crate) fn params_of(bundle: &PolicyBundle) -> Result<Vec<(String, Var)>> {
+/// The trainable variables of a policy, sorted by name (so that every process and every resume reduces
+/// and clips over them in the same order).
+pub fn params_of(bundle: &PolicyBundle) -> Result<Vec<(String, Var)>> {
     let vars = bundle
         .varmap
         .data()
         .lock()
         .map_err(|_| TrainError::Config("the policy's variable map is poisoned".into()))?;
-    Ok(vars.iter().map(|(n, v)| (n.clone(), v.clone())).collect())
+    let mut params: Vec<(String, Var)> = vars.iter().map(|(n, v)| (n.clone(), v.clone())).collect();
+    params.sort_by(|a, b| a.0.cmp(&b.0));
+    Ok(params)
 }
 
 fn read_text(path: &Path) -> Result<String> {

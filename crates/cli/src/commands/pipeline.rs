@@ -592,13 +592,7 @@ impl Plan {
         let (Some(ours), Some(base)) = (find(STAGE2.name), find(PICK_PLACE_ONLY.name)) else {
             return String::new();
         };
-        let verdict = if ours.0 > base.0 {
-            "reproduced: Stage I + II is above pick-and-place only"
-        } else if ours.0 == base.0 && ours.2 > base.2 {
-            "partly reproduced: equal success, higher progress"
-        } else {
-            "not reproduced at this scale"
-        };
+        let verdict = verdict(ours, base);
         format!(
             "## Claim: human data through the bridging action helps on tasks the robot never demonstrated\n\n\
              On the evaluation tasks, Stage I + II reaches {:.0}% success ({:.0}% progress) against {:.0}% \
@@ -609,6 +603,22 @@ impl Plan {
             100.0 * base.2,
             ours.1
         )
+    }
+}
+
+/// The claim's verdict from pooled (success, trials, progress) of ours and the baseline: reproduced only
+/// when the success intervals separate, since small scales cannot resolve small differences.
+fn verdict(ours: (f64, usize, f64), base: (f64, usize, f64)) -> &'static str {
+    let (ours_low, _) = wilson(ours.0, ours.1);
+    let (_, base_high) = wilson(base.0, base.1);
+    if ours.0 > base.0 && ours_low > base_high {
+        "reproduced: Stage I + II is above pick-and-place only, outside both 95 % intervals"
+    } else if ours.0 > base.0 {
+        "in the paper's direction, but within the 95 % intervals: not resolved at this scale"
+    } else if ours.0 == base.0 && ours.2 > base.2 {
+        "not reproduced in success (equal); progress is higher, which this scale cannot tell from noise"
+    } else {
+        "not reproduced at this scale"
     }
 }
 
@@ -668,4 +678,17 @@ pub fn wilson(p: f64, n: usize) -> (f64, f64) {
     let centre = (p + z * z / (2.0 * n)) / denom;
     let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denom;
     ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::verdict;
+
+    #[test]
+    fn the_claim_is_reproduced_only_when_the_intervals_separate() {
+        assert!(verdict((0.8, 40, 0.9), (0.1, 40, 0.3)).starts_with("reproduced"));
+        assert!(verdict((0.3, 10, 0.5), (0.2, 10, 0.4)).starts_with("in the paper's direction"));
+        assert!(verdict((0.0, 18, 0.04), (0.0, 18, 0.01)).starts_with("not reproduced in success"));
+        assert!(verdict((0.1, 18, 0.2), (0.3, 18, 0.4)).starts_with("not reproduced at this scale"));
+    }
 }
