@@ -13,6 +13,9 @@ use bridgevla_train::targets::Binding;
 use bridgevla_train::trainer::{micro_step, params_of};
 use candle_core::{DType, Device};
 
+#[cfg(feature = "nccl")]
+mod ranks;
+
 fn gpus() -> usize {
     candle_core::cuda_backend::cudarc::driver::CudaContext::device_count().unwrap_or(0) as usize
 }
@@ -118,29 +121,8 @@ mod nccl {
             eprintln!("fewer than two GPUs: skipped");
             return;
         }
-        let port = std::net::TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port();
         let dir = tempfile::tempdir().unwrap();
-        let exe = std::env::current_exe().unwrap();
-        let children: Vec<_> = (0..2)
-            .map(|rank| {
-                let out = dir.path().join(format!("rank{rank}.json"));
-                let child = std::process::Command::new(&exe)
-                    .args(["--exact", "nccl::nccl_worker", "--nocapture"])
-                    .env("BRIDGEVLA_NCCL_WORKER", &out)
-                    .env("RANK", rank.to_string())
-                    .env("WORLD_SIZE", "2")
-                    .env("MASTER_PORT", port.to_string())
-                    .spawn()
-                    .unwrap();
-                (child, out)
-            })
-            .collect();
-        for (mut child, out) in children {
-            assert!(child.wait().unwrap().success(), "a rank failed");
+        for out in super::ranks::run_ranks("nccl::nccl_worker", "BRIDGEVLA_NCCL_WORKER", 2, dir.path()) {
             let sum: Vec<f32> = serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap();
             let want: Vec<f32> = (0..1000).map(|i| i as f32 * 3.0).collect();
             assert_eq!(sum, want);

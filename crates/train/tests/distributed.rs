@@ -2,12 +2,13 @@
 //! batch (SPEC §11). The test binary re-runs itself as the two ranks (`BRIDGEVLA_DIST_WORKER` selects the
 //! worker path), each computing the gradient of its half of the batch with the global divisor.
 
-use std::process::Command;
 use std::time::Duration;
 
 use bridgevla_train::distributed::{Collective, WorldConfig};
 use bridgevla_train::optim::{AdamW, AdamWConfig, Grads};
 use candle_core::{Device, Tensor, Var};
+
+mod ranks;
 
 const BATCH: usize = 8;
 const STEPS: usize = 3;
@@ -73,34 +74,11 @@ fn dist_worker() {
 #[test]
 fn two_processes_match_one_with_the_combined_batch() {
     let single = train(0..BATCH, None);
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
     let dir = tempfile::tempdir().unwrap();
-    let exe = std::env::current_exe().unwrap();
-    let children: Vec<_> = (0..2)
-        .map(|rank| {
-            let out = dir.path().join(format!("rank{rank}.json"));
-            let child = Command::new(&exe)
-                .args(["--exact", "dist_worker", "--nocapture"])
-                .env("BRIDGEVLA_DIST_WORKER", &out)
-                .env("RANK", rank.to_string())
-                .env("WORLD_SIZE", "2")
-                .env("MASTER_ADDR", "127.0.0.1")
-                .env("MASTER_PORT", port.to_string())
-                .spawn()
-                .unwrap();
-            (child, out)
-        })
+    let results: Vec<Vec<f32>> = ranks::run_ranks("dist_worker", "BRIDGEVLA_DIST_WORKER", 2, dir.path())
+        .iter()
+        .map(|out| serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap())
         .collect();
-    let mut results = Vec::new();
-    for (mut child, out) in children {
-        assert!(child.wait().unwrap().success(), "a rank failed");
-        let w: Vec<f32> = serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap();
-        results.push(w);
-    }
     assert_eq!(results[0], results[1], "ranks hold bit-identical weights");
     for (a, b) in results[0].iter().zip(&single) {
         assert!((a - b).abs() < 1e-6, "{a} vs {b}");
