@@ -405,18 +405,10 @@ pub struct BenchTrainStepArgs {
     #[arg(long, default_value_t = 4)]
     pub kv_repeat: usize,
     /// `f32`, or `bf16` autocast with f32 master weights (GPUs).
-    #[arg(long, default_value = "f32", value_parser = parse_precision)]
+    #[arg(long, default_value = "f32")]
     pub precision: Precision,
     #[arg(long, default_value_t = 5)]
     pub iters: usize,
     #[arg(long)]
     pub json: bool,
-}
-
-fn parse_precision(s: &str) -> Result<Precision, String> {
-    match s {
-        "f32" => Ok(Precision::F32),
-        "bf16" => Ok(Precision::Bf16),
-        other => Err(format!("{other:?} is not a precision (f32 or bf16)")),
-    }
 }

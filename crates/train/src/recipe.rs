@@ -148,6 +148,19 @@ pub enum Precision {
     Bf16,
 }
 
+impl std::str::FromStr for Precision {
+    type Err = String;
+
+    /// The recipe's spellings, for command-line flags.
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "f32" => Ok(Precision::F32),
+            "bf16" => Ok(Precision::Bf16),
+            other => Err(format!("{other:?} is not a precision (f32 or bf16)")),
+        }
+    }
+}
+
 impl Precision {
     /// The autocast dtype of the products (None: full f32).
     pub fn compute_dtype(self) -> Option<candle_core::DType> {
