@@ -97,7 +97,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     println!(
         "{}",
         serde_json::json!({"summary": "sum of medians", "ours_ms": ours_total * 1e3, "candle_ms": candle_total * 1e3,
-            "threads": rayon::current_num_threads()})
+            "threads": bridgevla_model::layers::gemm::kernel::pool_threads()})
     );
     Ok(())
 }

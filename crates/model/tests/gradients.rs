@@ -5,9 +5,9 @@
 //! candle's fused softmax / rms_norm / rope record no backward pass, so these tests are what
 //! catches a layer that silently drops gradients.
 
-use bridgevla_model::layers::{
-    RotaryTable, causal_mask, rms_norm::rms_norm, scaled_dot_product_attention, softmax_last_dim,
-};
+use bridgevla_model::layers::rms_norm::{rms_norm, rms_norm_composite};
+use bridgevla_model::layers::softmax::softmax_composite;
+use bridgevla_model::layers::{RotaryTable, causal_mask, scaled_dot_product_attention, softmax_last_dim};
 use bridgevla_model::qwen2_5_vl::{NameLayout, Qwen25Vl, Qwen25VlConfig};
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
@@ -75,11 +75,19 @@ fn check_fd(name: &str, inputs: &[Tensor], f: impl Fn(&[Tensor]) -> candle_core:
     }
 }
 
+// On the CPU, tracked f64 inputs run our fused kernels (softmax, RMSNorm, rotary); the composite
+// forms, which other devices use, are checked separately.
+
 #[test]
 fn rms_norm_matches_finite_differences() {
     check_fd("rms_norm", &[tensor(&[3, 5], 1), tensor(&[5], 2)], |x| {
         rms_norm(&x[0], &x[1], 1e-6)
     });
+    check_fd(
+        "rms_norm composite",
+        &[tensor(&[3, 5], 1), tensor(&[5], 2)],
+        |x| rms_norm_composite(&x[0], &x[1], 1e-6),
+    );
 }
 
 #[test]
@@ -93,6 +101,9 @@ fn softmax_matches_finite_differences_with_masked_entries() {
     check_fd("softmax", &[tensor(&[2, 3, 4], 3)], |x| {
         softmax_last_dim(&x[0].broadcast_add(&mask)?)
     });
+    check_fd("softmax composite", &[tensor(&[2, 3, 4], 3)], |x| {
+        softmax_composite(&x[0].broadcast_add(&mask)?)
+    });
 }
 
 #[test]
@@ -100,6 +111,15 @@ fn rotary_matches_finite_differences() {
     let angles: Vec<f32> = values(3 * 2, 4).iter().map(|v| (*v * 3.0) as f32).collect();
     let rt = RotaryTable::from_angles(&angles, 1, 3, 2, &Device::Cpu).unwrap();
     check_fd("rotary", &[tensor(&[1, 2, 3, 4], 5)], |x| rt.apply(&x[0]));
+    check_fd("rotary composite", &[tensor(&[1, 2, 3, 4], 5)], |x| {
+        rt.apply_composite(&x[0])
+    });
+    // Two batch elements with their own angles, a transposed (non-contiguous) input.
+    let angles: Vec<f32> = values(2 * 3 * 2, 13).iter().map(|v| (*v * 3.0) as f32).collect();
+    let rt = RotaryTable::from_angles(&angles, 2, 3, 2, &Device::Cpu).unwrap();
+    check_fd("rotary batched", &[tensor(&[2, 3, 2, 4], 14)], |x| {
+        rt.apply(&x[0].transpose(1, 2)?)
+    });
 }
 
 #[test]
@@ -133,13 +153,82 @@ fn fused_and_composite_paths_agree() {
             .to_scalar::<f32>()
             .unwrap()
     };
-    let composite = bridgevla_model::layers::rms_norm::rms_norm_composite(&x, &w, 1e-6).unwrap();
+    let composite = rms_norm_composite(&x, &w, 1e-6).unwrap();
     assert!(diff(rms_norm(&x, &w, 1e-6).unwrap(), composite) < 1e-5);
-    let sm = bridgevla_model::layers::softmax::softmax_composite(&x).unwrap();
+    let sm = softmax_composite(&x).unwrap();
     assert!(diff(softmax_last_dim(&x).unwrap(), sm) < 1e-6);
     let angles: Vec<f32> = values(2 * 6 * 4, 12).iter().map(|v| (*v * 5.0) as f32).collect();
     let rt = RotaryTable::from_angles(&angles, 2, 6, 4, &Device::Cpu).unwrap();
     assert!(diff(rt.apply(&x).unwrap(), rt.apply_composite(&x).unwrap()) < 1e-5);
+}
+
+/// The f32 gradients of a fused layer (tracked, CPU) against its composite form.
+fn fused_grads_match_composite(
+    name: &str,
+    inputs: &[Tensor],
+    fused: impl Fn(&[Tensor]) -> candle_core::Result<Tensor>,
+    composite: impl Fn(&[Tensor]) -> candle_core::Result<Tensor>,
+) {
+    let grads = |f: &dyn Fn(&[Tensor]) -> candle_core::Result<Tensor>| -> (Vec<f32>, Vec<Vec<f32>>) {
+        let vars: Vec<Var> = inputs
+            .iter()
+            .map(|t| Var::from_tensor(&t.to_dtype(DType::F32).unwrap()).unwrap())
+            .collect();
+        let xs: Vec<Tensor> = vars.iter().map(|v| v.as_tensor().clone()).collect();
+        let out = f(&xs).unwrap();
+        let r = tensor(out.dims(), 77).to_dtype(DType::F32).unwrap();
+        let g = (&out * &r).unwrap().sum_all().unwrap().backward().unwrap();
+        let flat = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let gs = vars
+            .iter()
+            .map(|v| {
+                flat(
+                    g.get(v)
+                        .unwrap_or_else(|| panic!("{name}: an input got no gradient")),
+                )
+            })
+            .collect();
+        (flat(&out), gs)
+    };
+    let (y_fused, g_fused) = grads(&fused);
+    let (y_comp, g_comp) = grads(&composite);
+    let close = |a: &[f32], b: &[f32]| {
+        a.iter()
+            .zip(b)
+            .all(|(x, y)| (x - y).abs() <= 1e-5 * (1.0 + y.abs()))
+    };
+    assert!(close(&y_fused, &y_comp), "{name}: outputs differ");
+    for (i, (a, b)) in g_fused.iter().zip(&g_comp).enumerate() {
+        assert!(close(a, b), "{name}: gradient of input {i} differs");
+    }
+}
+
+#[test]
+fn fused_kernels_have_the_composite_gradients_in_f32() {
+    // Many rows, so the kernels split them over threads, and widths that are not multiples of 16.
+    fused_grads_match_composite(
+        "rms_norm",
+        &[tensor(&[4, 37, 67], 20), tensor(&[67], 21)],
+        |x| rms_norm(&x[0], &x[1], 1e-6),
+        |x| rms_norm_composite(&x[0], &x[1], 1e-6),
+    );
+    fused_grads_match_composite(
+        "softmax",
+        &[tensor(&[3, 41, 53], 22)],
+        |x| softmax_last_dim(&x[0]),
+        |x| softmax_composite(&x[0]),
+    );
+    let angles: Vec<f32> = values(2 * 29 * 12, 23)
+        .iter()
+        .map(|v| (*v * 4.0) as f32)
+        .collect();
+    let rt = RotaryTable::from_angles(&angles, 2, 29, 12, &Device::Cpu).unwrap();
+    fused_grads_match_composite(
+        "rotary",
+        &[tensor(&[2, 5, 29, 24], 24)],
+        |x| rt.apply(&x[0]),
+        |x| rt.apply_composite(&x[0]),
+    );
 }
 
 /// A model on fresh variables, one 84×140 image (3×5 merged: partial windows) and a short prompt.

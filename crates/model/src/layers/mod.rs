@@ -2,8 +2,9 @@
 //!
 //! candle 0.11.1's fused `softmax_last_dim`, `rms_norm`, `layer_norm` and `rope` record no backward
 //! pass: a gradient through them is silently lost. Each layer here therefore checks whether any
-//! input is tracked ([`is_tracked`]) and then uses a composite form built from ops that do have a
-//! backward pass; untracked inference (weights loaded from safetensors) keeps the fused kernels.
+//! input is tracked ([`is_tracked`]) and then uses our fused CPU kernels, candle custom ops with a
+//! backward pass of their own ([`rows`]), or on other devices a composite form built from ops that
+//! do have one; untracked inference (weights loaded from safetensors) keeps candle's fused kernels.
 //!
 //! Every large product (each [`Linear`], attention's scores and values) goes through
 //! [`gemm::matmul`]: our AVX-512 f32 GEMM on the CPU, a candle op with its own backward pass, and
@@ -17,6 +18,7 @@ pub mod linear;
 pub mod mlp;
 pub mod rms_norm;
 pub mod rotary;
+pub mod rows;
 pub mod softmax;
 
 pub use attention::{causal_mask, scaled_dot_product_attention};

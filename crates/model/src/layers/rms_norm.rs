@@ -2,6 +2,9 @@
 //!
 //! Shapes: `x: (..., d)`, `w: (d) -> (..., d)`. Fused candle kernel when nothing is tracked,
 //! composite (differentiable) form otherwise; both compute in the input dtype (f32 here).
+//! Tracked inputs on the CPU (f32, f64) use [`RmsNormOp`], a fused row kernel whose backward is
+//! fused too: `∂x = r·(g⊙w) − x·r³·mean((g⊙w)⊙x)` and `∂w = Σ_rows g ⊙ x·r`, with
+//! `r = 1/sqrt(mean(x²) + eps)`.
 //!
 //! ```
 //! use bridgevla_model::layers::rms_norm::rms_norm;
@@ -14,15 +17,19 @@
 //! # Ok::<(), candle_core::Error>(())
 //! ```
 
-use candle_core::{D, Result, Tensor};
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, D, DType, Layout, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 use super::is_tracked;
+use super::rows::{Real, fused_cpu, map_rows, real_storages};
 
 /// RMSNorm over the last dimension, differentiable whenever `x` or `w` is tracked.
 pub fn rms_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
-    // The fused kernel has no f64 version either.
-    if is_tracked(x) || is_tracked(w) || x.dtype() == candle_core::DType::F64 {
+    let tracked = is_tracked(x) || is_tracked(w);
+    if (tracked || x.dtype() == DType::F64) && fused_cpu(x) && w.dtype() == x.dtype() {
+        // candle's fused kernel has no backward pass and no f64 version.
+        x.contiguous()?.apply_op2(&w.contiguous()?, RmsNormOp { eps })
+    } else if tracked || x.dtype() == DType::F64 {
         rms_norm_composite(x, w, eps)
     } else {
         candle_nn::ops::rms_norm(&x.contiguous()?, w, eps as f32)
@@ -53,5 +60,141 @@ impl RmsNorm {
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         rms_norm(x, &self.weight, self.eps)
+    }
+}
+
+/// The fused RMSNorm `(x, w) -> y` as a candle op (CPU, f32/f64), differentiable in both inputs.
+#[derive(Debug, Clone, Copy)]
+pub struct RmsNormOp {
+    pub eps: f64,
+}
+
+/// `1 / sqrt(mean(x²) + eps)` of one row.
+fn inv_rms<T: Real>(row: &[T], eps: f64) -> T {
+    let ms = row.iter().map(|&v| v * v).sum::<T>() / T::from_f64(row.len() as f64);
+    T::one() / (ms + T::from_f64(eps)).sqrt()
+}
+
+/// `y = x · r · w` per row of `n`; with `w = None`, the normalised `x · r`.
+fn rms_norm_rows<T: Real>(x: &[T], w: Option<&[T]>, n: usize, eps: f64) -> Vec<T> {
+    map_rows(x, n, |_, row, out| {
+        let r = inv_rms(row, eps);
+        match w {
+            Some(w) => {
+                for ((o, &v), &w) in out.iter_mut().zip(row).zip(w) {
+                    *o = v * r * w;
+                }
+            }
+            None => {
+                for (o, &v) in out.iter_mut().zip(row) {
+                    *o = v * r;
+                }
+            }
+        }
+    })
+}
+
+/// `∂x = r·(g⊙w) − x·r³·mean((g⊙w)⊙x)` per row.
+fn rms_norm_grad_x_rows<T: Real>(x: &[T], w: &[T], g: &[T], eps: f64) -> Vec<T> {
+    let n = w.len();
+    map_rows(x, n, |i, row, out| {
+        let g = &g[i * n..(i + 1) * n];
+        let r = inv_rms(row, eps);
+        let dot: T = row.iter().zip(g).zip(w).map(|((&x, &g), &w)| g * w * x).sum();
+        let c = r * r * r * dot / T::from_f64(n as f64);
+        for (((o, &x), &g), &w) in out.iter_mut().zip(row).zip(g).zip(w) {
+            *o = r * g * w - x * c;
+        }
+    })
+}
+
+impl CustomOp2 for RmsNormOp {
+    fn name(&self) -> &'static str {
+        "bridgevla-rms-norm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        check_weight(self.name(), l1, l2)?;
+        let out = real_storages!(self.name(), (s1, l1, "x", s2, l2, "w"), |x, w| {
+            rms_norm_rows(x, Some(w), w.len(), self.eps)
+        });
+        Ok((out, l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _y: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let g = g.contiguous()?;
+        let dx = x.apply_op3_no_bwd(w, &g, &RmsNormGradX { eps: self.eps })?;
+        let n = w.elem_count();
+        let normalised = x.apply_op1_no_bwd(&Normalise { eps: self.eps, n })?;
+        let dw = (g * normalised)?.reshape(((), n))?.sum(0)?;
+        Ok((Some(dx), Some(dw)))
+    }
+}
+
+fn check_weight(name: &str, lx: &Layout, lw: &Layout) -> Result<()> {
+    let n = lx.dims().last().copied().unwrap_or(0);
+    if lw.dims() != [n] {
+        candle_core::bail!("{name}: weight of shape {:?} for rows of {n}", lw.dims())
+    }
+    Ok(())
+}
+
+/// `x · r` per row of `n`: the normalised input, for `∂w`.
+#[derive(Debug, Clone, Copy)]
+struct Normalise {
+    eps: f64,
+    n: usize,
+}
+
+impl CustomOp1 for Normalise {
+    fn name(&self) -> &'static str {
+        "bridgevla-rms-normalise"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let out = real_storages!(self.name(), (s, l, "x"), |x| rms_norm_rows(
+            x, None, self.n, self.eps
+        ));
+        Ok((out, l.shape().clone()))
+    }
+}
+
+/// The backward kernel of [`RmsNormOp`] for `x`: `(x, w, g) -> ∂x`.
+#[derive(Debug, Clone, Copy)]
+struct RmsNormGradX {
+    eps: f64,
+}
+
+impl CustomOp3 for RmsNormGradX {
+    fn name(&self) -> &'static str {
+        "bridgevla-rms-norm-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        check_weight(self.name(), l1, l2)?;
+        let out = real_storages!(self.name(), (s1, l1, "x", s2, l2, "w", s3, l3, "g"), |x, w, g| {
+            rms_norm_grad_x_rows(x, w, g, self.eps)
+        });
+        Ok((out, l1.shape().clone()))
     }
 }

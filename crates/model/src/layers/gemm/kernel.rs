@@ -50,7 +50,7 @@ const PARALLEL_MIN_FLOPS: usize = 4_000_000;
 /// Batched products whose single GEMM is under this many flops are shared out by batch element
 /// rather than by splitting each product (attention over many small windows).
 const SPLIT_GEMM_MIN_FLOPS: usize = 32_000_000;
-/// Products above this many flops are cut into two parts per thread, which rayon's threads take
+/// Products above this many flops are cut into two parts per thread, which the pool's threads take
 /// as they become free: on a machine shared with other processes one descheduled thread then
 /// delays the product by half a part rather than by a whole one. The cost is one more packing of
 /// the operand that is not split.
@@ -178,7 +178,8 @@ fn split(len: usize, parts: usize, align: usize) -> Vec<Range<usize>> {
         .collect()
 }
 
-/// `c = a · b` for every batch element, shared over `threads` threads of rayon's pool.
+/// `c = a · b` for every batch element, shared over the `threads` threads of candle's CPU pool
+/// ([`pool_threads`]).
 ///
 /// Checks that the views stay inside their slices and that the CPU has AVX-512F, so the
 /// unchecked loads below are sound.
@@ -212,24 +213,31 @@ pub fn gemm(dims: Dims, a: MatRef, b: MatRef, threads: usize) -> Result<Vec<f32>
         // above and AVX-512F was detected.
         unsafe { run_part(dims, &a, &b, out, part) }
     };
-    match parts.as_slice() {
-        [one] => run(one),
-        [first, rest @ ..] => rayon::scope(|s| {
-            for part in rest {
-                s.spawn(move |_| run(part));
+    if let [one] = parts.as_slice() {
+        run(one);
+    } else {
+        // candle's elementwise ops already keep these threads busy (its idle workers spin before they
+        // park): a second pool would put four busy threads on two cores, and each product would wait
+        // on the spinning ones. Threads claim the parts one at a time.
+        candle_core::utils::barrier_pool().execute_chunked(parts.len(), |range| {
+            for part in &parts[range] {
+                run(part);
             }
-            run(first);
-        }),
-        [] => {}
+        });
     }
     Ok(c)
+}
+
+/// The threads of candle's CPU pool, the calling thread included: what [`gemm`] shares a product over.
+pub fn pool_threads() -> usize {
+    candle_core::utils::barrier_pool().n_workers() + 1
 }
 
 /// The output pointer shared by the threads of one product; each writes only its own [`Part`].
 #[derive(Clone, Copy)]
 struct OutPtr(*mut f32);
 // SAFETY: the pointer is only dereferenced inside `run_part`, on disjoint parts of one buffer that
-// outlives the rayon scope, so sending and sharing it between threads cannot cause a data race.
+// outlives the pool's `execute_chunked` call, so sending and sharing it between threads cannot cause a data race.
 unsafe impl Send for OutPtr {}
 unsafe impl Sync for OutPtr {}
 

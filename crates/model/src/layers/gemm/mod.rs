@@ -194,12 +194,7 @@ impl Gemm {
             })
         };
         let dims = kernel::Dims { batch, m, k, n };
-        let c = kernel::gemm(
-            dims,
-            view("a", a, la)?,
-            view("b", b, lb)?,
-            rayon::current_num_threads(),
-        )?;
+        let c = kernel::gemm(dims, view("a", a, la)?, view("b", b, lb)?, kernel::pool_threads())?;
         let mut out = ad.to_vec();
         out[r - 1] = n;
         Ok((c, Shape::from(out)))

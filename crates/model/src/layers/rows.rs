@@ -1,0 +1,126 @@
+//! Shared plumbing of the fused row kernels (softmax, RMSNorm, rotary): the CPU custom ops of
+//! those layers work on contiguous `(rows, n)` buffers, one row at a time, spread over candle's
+//! own CPU threads (the ones its elementwise ops and our GEMM use, so nothing oversubscribes).
+//!
+//! ```
+//! use bridgevla_model::layers::rows::map_rows;
+//! let x = [1f32, 2., 3., 4., 5., 6.];
+//! let y = map_rows(&x, 3, |i, row, out| {
+//!     for (o, v) in out.iter_mut().zip(row) {
+//!         *o = v * (i + 1) as f32;
+//!     }
+//! });
+//! assert_eq!(y, vec![1., 2., 3., 8., 10., 12.]);
+//! ```
+
+use candle_core::{DType, Layout, Result};
+use num_traits::Float;
+
+/// The element types the fused kernels run in: f32 (training) and f64 (gradient checks).
+pub trait Real: Float + Send + Sync + std::iter::Sum + 'static {
+    fn from_f64(v: f64) -> Self;
+}
+
+impl Real for f32 {
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+}
+
+impl Real for f64 {
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+}
+
+/// Rows per task handed to a thread: enough work to amortise the hand-off, small enough that
+/// two threads split short tensors evenly.
+fn rows_per_task(rows: usize, n: usize) -> usize {
+    const ELEMENTS_PER_TASK: usize = 16 * 1024;
+    (ELEMENTS_PER_TASK / n.max(1)).clamp(1, rows.div_ceil(2).max(1))
+}
+
+/// `out[i] = f(i, x[i])` for every length-`n` row `i` of `x`: each call writes its whole output
+/// row. Rows are shared over candle's CPU threads in tasks of whole rows.
+pub fn map_rows<T: Real>(x: &[T], n: usize, f: impl Fn(usize, &[T], &mut [T]) + Sync) -> Vec<T> {
+    let rows = x.len().checked_div(n).unwrap_or(0);
+    let mut out = vec![T::zero(); x.len()];
+    if rows == 0 {
+        return out;
+    }
+    let per_task = rows_per_task(rows, n);
+    let tasks = rows.div_ceil(per_task);
+    let ptr = OutPtr(out.as_mut_ptr());
+    let run = |task: usize| {
+        let first = task * per_task;
+        let last = (first + per_task).min(rows);
+        // SAFETY: `out` holds rows·n elements and outlives this call; tasks cover disjoint row
+        // ranges, so no two threads write the same elements.
+        let dst = unsafe { std::slice::from_raw_parts_mut(ptr.get().add(first * n), (last - first) * n) };
+        for (k, i) in (first..last).enumerate() {
+            f(i, &x[i * n..(i + 1) * n], &mut dst[k * n..(k + 1) * n]);
+        }
+    };
+    if tasks == 1 {
+        run(0);
+    } else {
+        candle_core::utils::barrier_pool().execute_chunked(tasks, |range| range.for_each(run));
+    }
+    out
+}
+
+/// The output buffer shared by the tasks of one [`map_rows`] call.
+#[derive(Clone, Copy)]
+struct OutPtr<T>(*mut T);
+// SAFETY: only dereferenced inside `map_rows` on disjoint rows of a buffer that outlives the call.
+unsafe impl<T> Send for OutPtr<T> {}
+unsafe impl<T> Sync for OutPtr<T> {}
+
+impl<T> OutPtr<T> {
+    fn get(self) -> *mut T {
+        self.0
+    }
+}
+
+/// The contiguous elements of a CPU tensor, or an error naming the op and operand.
+pub fn contiguous<'a, T>(data: &'a [T], layout: &Layout, op: &str, operand: &str) -> Result<&'a [T]> {
+    match layout.contiguous_offsets() {
+        Some((start, end)) => Ok(&data[start..end]),
+        None => candle_core::bail!("{op}: operand {operand} must be contiguous"),
+    }
+}
+
+/// The error for a dtype the fused kernels do not handle.
+pub fn unsupported_dtype(op: &str, dtype: DType) -> candle_core::Error {
+    candle_core::Error::Msg(format!(
+        "{op}: the fused CPU kernel takes f32 or f64 operands of one dtype, got {dtype:?}"
+    ))
+}
+
+/// True when a tracked op on `x` may use the fused CPU kernels (else: the composite form).
+pub fn fused_cpu(x: &candle_core::Tensor) -> bool {
+    x.device().is_cpu() && matches!(x.dtype(), DType::F32 | DType::F64)
+}
+
+/// Binds the contiguous f32 (or f64) buffers of same-dtype CPU operands and wraps `$body`'s
+/// `Vec` back into that storage variant; other dtypes are an error naming the op.
+///
+/// `real_storages!(name, (s1, l1, "x", s2, l2, "w"), |x, w| kernel(x, w))`
+macro_rules! real_storages {
+    ($name:expr, ($s0:ident, $l0:ident, $o0:literal $(, $s:ident, $l:ident, $o:literal)*), |$v0:ident $(, $v:ident)*| $body:expr) => {
+        match ($s0, $($s),*) {
+            (CpuStorage::F32($v0), $(CpuStorage::F32($v)),*) => {
+                let $v0 = $crate::layers::rows::contiguous($v0, $l0, $name, $o0)?;
+                $(let $v = $crate::layers::rows::contiguous($v, $l, $name, $o)?;)*
+                CpuStorage::F32($body)
+            }
+            (CpuStorage::F64($v0), $(CpuStorage::F64($v)),*) => {
+                let $v0 = $crate::layers::rows::contiguous($v0, $l0, $name, $o0)?;
+                $(let $v = $crate::layers::rows::contiguous($v, $l, $name, $o)?;)*
+                CpuStorage::F64($body)
+            }
+            _ => return Err($crate::layers::rows::unsupported_dtype($name, candle_core::backend::BackendStorage::dtype($s0))),
+        }
+    };
+}
+pub(crate) use real_storages;
