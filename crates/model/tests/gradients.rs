@@ -357,3 +357,16 @@ fn whole_model_gradient_matches_finite_differences() {
         );
     }
 }
+
+#[test]
+fn fused_kernels_name_mismatched_operands() {
+    let x = Var::from_tensor(&tensor(&[2, 3, 5], 30).to_dtype(DType::F32).unwrap()).unwrap();
+    let w = tensor(&[4], 31).to_dtype(DType::F32).unwrap();
+    let err = rms_norm(x.as_tensor(), &w, 1e-6).unwrap_err().to_string();
+    assert!(err.contains("weight of shape [4] for rows of 5"), "{err}");
+    let angles = vec![0.5f32; 3 * 2];
+    let rt = RotaryTable::from_angles(&angles, 1, 3, 2, &Device::Cpu).unwrap();
+    let q = Var::from_tensor(&tensor(&[1, 2, 4, 4], 32).to_dtype(DType::F32).unwrap()).unwrap();
+    let err = rt.apply(q.as_tensor()).unwrap_err().to_string();
+    assert!(err.contains("needs cos and sin of [1, 4, 2]"), "{err}");
+}
