@@ -29,7 +29,7 @@ fn quickstart_scale() -> Scale {
         fewshot_episodes: 10,
         robot_task_episodes: 0,
         vl_episodes: 2,
-        steps: [150, 150, 75],
+        steps: [300, 300, 150],
         batch_size: 8,
         vl_batch_size: 2,
         kv_repeat: 4,
