@@ -577,7 +577,7 @@ impl Plan {
             md += &format!("| {p} | {t:.0} |\n");
         }
         md += &format!("| **total (this invocation)** | **{seconds:.0}** |\n\n");
-        md += "Phases already complete in the output folder were skipped (not timed).\n";
+        md += "Phases already complete in the output folder were skipped (not timed).\n\n";
         Ok(md)
     }
 
