@@ -1,9 +1,9 @@
 //! RMSNorm `y = x / sqrt(mean(x²) + eps) · w` over the last dimension (Qwen2RMSNorm).
 //!
-//! Shapes: `x: (..., d)`, `w: (d) -> (..., d)`. Fused candle kernel when nothing is tracked,
-//! composite (differentiable) form otherwise; both compute in the input dtype (f32 here).
-//! Tracked inputs on the CPU (f32, f64) use [`RmsNormOp`], a fused row kernel whose backward is
-//! fused too: `∂x = r·(g⊙w) − x·r³·mean((g⊙w)⊙x)` and `∂w = Σ_rows g ⊙ x·r`, with
+//! Shapes: `x: (..., d)`, `w: (d) -> (..., d)`. candle's fused kernel when nothing is tracked; when
+//! something is, [`RmsNormOp`] on the CPU (f32, f64) and the composite (differentiable) form on
+//! other devices, all in the input dtype. [`RmsNormOp`] is a row kernel whose backward is fused
+//! too: `∂x = r·(g⊙w) − x·r³·mean((g⊙w)⊙x)` and `∂w = Σ_rows g ⊙ x·r`, with
 //! `r = 1/sqrt(mean(x²) + eps)`.
 //!
 //! ```
