@@ -62,17 +62,19 @@ impl RotaryTable {
     /// Rotates `x: (b, h, s, d)`: candle's fused kernel when `x` is untracked, ours (with a
     /// backward pass) when tracked on the CPU, the composite form otherwise.
     pub fn apply(&self, x: &Tensor) -> Result<Tensor> {
+        let tracked = is_tracked(x);
+        if tracked && !fused_cpu(x) {
+            return self.apply_composite(x);
+        }
         let (cos, sin) = self.tables(x.dtype())?;
-        if !is_tracked(x) {
-            candle_nn::rotary_emb::rope(&x.contiguous()?, &cos, &sin)
-        } else if fused_cpu(x) {
+        if tracked {
             x.contiguous()?.apply_op3(
                 &cos.contiguous()?,
                 &sin.contiguous()?,
                 RotaryOp { inverse: false },
             )
         } else {
-            self.apply_composite(x)
+            candle_nn::rotary_emb::rope(&x.contiguous()?, &cos, &sin)
         }
     }
 
