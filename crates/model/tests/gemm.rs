@@ -226,16 +226,23 @@ fn every_thread_split_gives_bit_identical_results() {
             row_stride: cols,
             col_stride: 1,
         };
-        let single = run(dims, view(&a, m, k), view(&b, k, n), 1).unwrap();
+        let single = run(dims, view(&a, m, k), view(&b, k, n), None, 1).unwrap();
         for threads in [2, 3, 4] {
             assert!(
                 plan(dims, threads).len() > 1,
                 "{dims:?} should split over {threads} threads"
             );
-            let split = run(dims, view(&a, m, k), view(&b, k, n), threads).unwrap();
+            let split = run(dims, view(&a, m, k), view(&b, k, n), None, threads).unwrap();
             assert!(
                 single == split,
                 "{dims:?} over {threads} threads differs from one thread"
+            );
+            let bias = values(n, 9);
+            let with_bias = run(dims, view(&a, m, k), view(&b, k, n), Some(&bias), threads).unwrap();
+            let added: Vec<f32> = single.iter().enumerate().map(|(i, c)| c + bias[i % n]).collect();
+            assert!(
+                with_bias == added,
+                "{dims:?} over {threads} threads: the bias is not added exactly once"
             );
         }
         let at = Tensor::from_vec(a.clone(), (batch, m, k), &Device::Cpu).unwrap();
@@ -269,6 +276,7 @@ fn views_outside_their_buffer_are_refused() {
         },
         a,
         a,
+        None,
         1,
     )
     .unwrap_err();
@@ -280,6 +288,36 @@ fn views_outside_their_buffer_are_refused() {
             len: 10
         }
     );
+}
+
+#[test]
+fn matmul_bias_adds_the_bias_once_to_every_row() {
+    if !gemm::available() {
+        return;
+    }
+    // Several depth blocks (k > 256), edge tiles, a batch, and a product split over threads.
+    for (shape_a, shape_b) in [
+        (vec![30, 600], vec![600, 70]),
+        (vec![3, 13, 40], vec![3, 40, 33]),
+        (vec![500, 300], vec![300, 900]),
+    ] {
+        let a = tensor(&shape_a, 1);
+        let b = tensor(&shape_b, 2);
+        let n = shape_b[shape_b.len() - 1];
+        let bias = tensor(&[n], 3);
+        let fused = gemm::matmul_bias(&a, &b, &bias).unwrap();
+        let want = matmul(&a, &b).unwrap().broadcast_add(&bias).unwrap();
+        assert_eq!(fused.dims(), want.dims());
+        let diff = (fused - want).unwrap().abs().unwrap().max_all().unwrap();
+        assert_eq!(diff.to_scalar::<f32>().unwrap(), 0.0, "{shape_a:?} · {shape_b:?}");
+    }
+    // No depth: the product is the bias alone.
+    let empty = gemm::matmul_bias(&tensor(&[5, 0], 1), &tensor(&[0, 3], 2), &tensor(&[3], 3)).unwrap();
+    let bias_rows = tensor(&[3], 3).unsqueeze(0).unwrap().repeat((5, 1)).unwrap();
+    let diff = (empty - bias_rows).unwrap().abs().unwrap().max_all().unwrap();
+    assert_eq!(diff.to_scalar::<f32>().unwrap(), 0.0);
+    // A bias of the wrong length is refused (by broadcast_add's shape check), not read past its end.
+    assert!(gemm::matmul_bias(&tensor(&[8, 4], 1), &tensor(&[4, 6], 2), &tensor(&[5], 3)).is_err());
 }
 
 /// Gradients of `Σ matmul(a, b) ⊙ r` for a and b.

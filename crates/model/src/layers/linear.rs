@@ -17,7 +17,7 @@
 use candle_core::{Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
-use super::matmul;
+use super::{matmul, matmul_bias};
 
 /// A linear layer whose parameters are named `weight` and `bias` like torch's `nn.Linear`.
 #[derive(Debug, Clone)]
@@ -57,10 +57,11 @@ impl Linear {
         let rows = x.elem_count() / in_dim.max(1);
         let x2 = x.reshape((rows, in_dim))?;
         // Wᵀ is a view: on the CPU our GEMM packs W directly (see `gemm`).
-        let mut y = matmul(&x2, &self.weight.t()?)?;
-        if let Some(b) = &self.bias {
-            y = y.broadcast_add(b)?;
-        }
+        let wt = self.weight.t()?;
+        let y = match &self.bias {
+            Some(b) => matmul_bias(&x2, &wt, b)?,
+            None => matmul(&x2, &wt)?,
+        };
         let mut out_dims = dims.to_vec();
         let last = out_dims.len() - 1;
         out_dims[last] = self.weight.dim(0)?;

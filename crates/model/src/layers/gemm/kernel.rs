@@ -178,12 +178,19 @@ fn split(len: usize, parts: usize, align: usize) -> Vec<Range<usize>> {
         .collect()
 }
 
-/// `c = a · b` for every batch element, shared over the `threads` threads of candle's CPU pool
-/// ([`pool_threads`]).
+/// `c = a · b (+ bias)` for every batch element, shared over the `threads` threads of candle's CPU
+/// pool ([`pool_threads`]); `bias` (n values) is added to every row in the store of the last depth
+/// block, so it costs no pass of its own over `c` and rounds as adding it to the product would.
 ///
-/// Checks that the views stay inside their slices and that the CPU has AVX-512F, so the
+/// Checks that the views and the bias stay inside their slices and that the CPU has AVX-512F, so the
 /// unchecked loads below are sound.
-pub fn gemm(dims: Dims, a: MatRef, b: MatRef, threads: usize) -> Result<Vec<f32>, GemmError> {
+pub fn gemm(
+    dims: Dims,
+    a: MatRef,
+    b: MatRef,
+    bias: Option<&[f32]>,
+    threads: usize,
+) -> Result<Vec<f32>, GemmError> {
     if !supported() {
         return Err(GemmError::Unsupported {
             reason: "this CPU has no AVX-512F",
@@ -200,9 +207,26 @@ pub fn gemm(dims: Dims, a: MatRef, b: MatRef, threads: usize) -> Result<Vec<f32>
             });
         }
     }
+    if let Some(bias) = bias
+        && bias.len() < dims.n
+    {
+        return Err(GemmError::OutOfBounds {
+            operand: "bias",
+            index: dims.n - 1,
+            len: bias.len(),
+        });
+    }
     let len = dims.batch * dims.m * dims.n;
     let mut c = vec![0f32; len];
-    if len == 0 || dims.k == 0 {
+    if len == 0 {
+        return Ok(c);
+    }
+    if dims.k == 0 {
+        if let Some(bias) = bias {
+            for row in c.chunks_exact_mut(dims.n) {
+                row.copy_from_slice(&bias[..dims.n]);
+            }
+        }
         return Ok(c);
     }
     let parts = plan(dims, threads);
@@ -211,7 +235,7 @@ pub fn gemm(dims: Dims, a: MatRef, b: MatRef, threads: usize) -> Result<Vec<f32>
         // SAFETY: `c` holds batch·m·n elements and outlives the scope below; the parts from `plan`
         // are disjoint, so no two threads write the same element; the views were bounds-checked
         // above and AVX-512F was detected.
-        unsafe { run_part(dims, &a, &b, out, part) }
+        unsafe { run_part(dims, &a, &b, bias, out, part) }
     };
     if let [one] = parts.as_slice() {
         run(one);
@@ -272,10 +296,11 @@ impl AlignedBuf {
 ///
 /// # Safety
 /// - the CPU supports AVX-512F;
-/// - `a` and `b` were bounds-checked for `dims` (every element they address is inside the slice);
+/// - `a` and `b` were bounds-checked for `dims` (every element they address is inside the slice),
+///   and `bias`, if any, holds at least `dims.n` values;
 /// - `c` points to `dims.batch · dims.m · dims.n` writable f32 (row-major `(batch, m, n)`), and no
 ///   other thread reads or writes the elements of `part` while this runs.
-unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, c: OutPtr, part: &Part) {
+unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, bias: Option<&[f32]>, c: OutPtr, part: &Part) {
     let Dims { m, k, n, .. } = dims;
     PACK.with_borrow_mut(|(abuf, bbuf)| {
         let kc_max = k.min(KC);
@@ -303,11 +328,18 @@ unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, c: OutPtr, part: &Part) {
                                 let nr = NR.min(nc - jr);
                                 let b_panel = &b_pack[jr * kc..(jr + NR) * kc];
                                 let tile = c_batch + (ic + ir) * n + jc + jr;
+                                // The bias is added once, by the last depth block's store, after the
+                                // partial sums: the same rounding as adding it to the product.
+                                let tile_bias = match bias {
+                                    Some(bias) if pc + kc == k => bias[jc + jr..].as_ptr(),
+                                    _ => std::ptr::null(),
+                                };
                                 // SAFETY: AVX-512F is present (caller); the panels hold kc·MR and
-                                // kc·NR elements (sliced just above); the tile's mr rows of nr
-                                // elements with row stride n lie inside row-major c (ic + ir + mr
-                                // ≤ m, jc + jr + nr ≤ n) and inside this part, which no other
-                                // thread touches (caller).
+                                // kc·NR elements (sliced just above); ic + ir + mr ≤ m and
+                                // jc + jr + nr ≤ n, so the tile's mr rows of nr elements (row
+                                // stride n) lie inside row-major c and its nr bias values inside
+                                // the bias (n values, caller); the tile is inside this part, which
+                                // no other thread touches (caller).
                                 unsafe {
                                     micro_kernel(
                                         kc,
@@ -318,6 +350,7 @@ unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, c: OutPtr, part: &Part) {
                                         mr,
                                         nr,
                                         pc > 0,
+                                        tile_bias,
                                     )
                                 }
                             }
@@ -472,11 +505,12 @@ fn lanes(count: usize) -> __mmask16 {
     }
 }
 
-/// `C[mr × nr] = Ã · B̃` (or `+=` when `accumulate`) for one MR × NR tile.
+/// `C[mr × nr] = Ã · B̃` (or `+=` when `accumulate`), then `+ bias` if given, for one MR × NR tile.
 ///
 /// # Safety
 /// - the CPU supports AVX-512F;
 /// - `a` points to `kc · MR` readable f32 (an A panel) and `b` to `kc · NR` readable f32 (a B panel);
+/// - `bias` is null or points to `nr` readable f32 (the tile's columns of the bias);
 /// - `mr ≤ MR`, `nr ≤ NR`, and `c` points to `mr` rows of `nr` writable f32 with row stride `ldc`
 ///   that no other thread accesses during the call.
 #[target_feature(enable = "avx512f")]
@@ -490,6 +524,7 @@ unsafe fn micro_kernel(
     mr: usize,
     nr: usize,
     accumulate: bool,
+    bias: *const f32,
 ) {
     // Start pulling the C tile towards L1 now: it is read (when accumulating) and written only after
     // the kc-long loop, and between depth blocks it has usually left the cache.
@@ -518,7 +553,7 @@ unsafe fn micro_kernel(
     let (m0, m1) = (lanes(nr), lanes(nr.saturating_sub(16)));
     for (i, row) in acc.iter().enumerate().take(mr) {
         // SAFETY: i < mr, so the row lies inside the tile; full stores only when nr = NR, masked
-        // stores (and loads) touch only the first nr elements of the row.
+        // stores (and loads) touch only the first nr elements of the row and of the bias.
         unsafe {
             let dst = c.add(i * ldc);
             if nr == NR {
@@ -527,6 +562,10 @@ unsafe fn micro_kernel(
                     v0 = _mm512_add_ps(v0, _mm512_loadu_ps(dst));
                     v1 = _mm512_add_ps(v1, _mm512_loadu_ps(dst.add(16)));
                 }
+                if !bias.is_null() {
+                    v0 = _mm512_add_ps(v0, _mm512_loadu_ps(bias));
+                    v1 = _mm512_add_ps(v1, _mm512_loadu_ps(bias.add(16)));
+                }
                 _mm512_storeu_ps(dst, v0);
                 _mm512_storeu_ps(dst.add(16), v1);
             } else {
@@ -534,6 +573,10 @@ unsafe fn micro_kernel(
                 if accumulate {
                     v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, dst));
                     v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, dst.add(16)));
+                }
+                if !bias.is_null() {
+                    v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, bias));
+                    v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, bias.add(16)));
                 }
                 _mm512_mask_storeu_ps(dst, m0, v0);
                 _mm512_mask_storeu_ps(dst.add(16), m1, v1);

@@ -15,6 +15,7 @@
 //!
 //! The op records its backward pass (`∂a = g · bᵀ`, `∂b = aᵀ · g`, through [`matmul`] again), so
 //! tracked training graphs use it as well as untracked inference.
+//! [`matmul_bias`] adds a linear layer's bias in the kernel's store rather than in a pass of its own.
 //!
 //! ```
 //! use bridgevla_model::layers::gemm::matmul;
@@ -55,6 +56,14 @@ pub enum GemmError {
         operand: &'static str,
         dims: Vec<usize>,
         strides: Vec<usize>,
+    },
+    #[error(
+        "gemm: the bias must be a contiguous f32 vector of the product's {n} columns, got {dtype:?} of shape {dims:?}"
+    )]
+    Bias {
+        dtype: DType,
+        dims: Vec<usize>,
+        n: usize,
     },
     #[error("gemm: operand {operand} reads index {index} of a {len}-element buffer")]
     OutOfBounds {
@@ -103,11 +112,7 @@ fn cpu_supported() -> bool {
 /// `a · b` over the last two dimensions (see the module doc): our kernel where it applies, else
 /// candle's `Tensor::matmul`.
 pub fn matmul(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
-    if let Some(low) = super::autocast::compute_dtype()
-        && a.dtype() == DType::F32
-        && b.dtype() == DType::F32
-        && low != DType::F32
-    {
+    if let Some(low) = autocast_to(a, b) {
         // Autocast: the product in `low`, the result (and so the gradient into `a`, `b`) in f32.
         return a.to_dtype(low)?.matmul(&b.to_dtype(low)?)?.to_dtype(DType::F32);
     }
@@ -118,6 +123,29 @@ pub fn matmul(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
     let b = foldable(b)?;
     // Records the backward pass only when an operand is tracked.
     a.apply_op2(&b, Gemm)
+}
+
+/// `a · b + bias` with `bias: (n)` added to every row: [`matmul`] then a broadcast add, except that
+/// our kernel adds the bias in its own store (no extra pass over the output) where it runs.
+pub fn matmul_bias(a: &Tensor, b: &Tensor, bias: &Tensor) -> candle_core::Result<Tensor> {
+    let n = b.dims().last().copied().unwrap_or(0);
+    let fused = autocast_to(a, b).is_none()
+        && uses_kernel(a, b)
+        && bias.device().is_cpu()
+        && bias.dtype() == DType::F32
+        && bias.dims() == [n];
+    if !fused {
+        return matmul(a, b)?.broadcast_add(bias);
+    }
+    let a = foldable(a)?;
+    let b = foldable(b)?;
+    a.apply_op3(&b, &bias.contiguous()?, GemmBias)
+}
+
+/// The lower precision [`matmul`] computes f32 products in under autocast, if any.
+fn autocast_to(a: &Tensor, b: &Tensor) -> Option<DType> {
+    super::autocast::compute_dtype()
+        .filter(|&low| low != DType::F32 && a.dtype() == DType::F32 && b.dtype() == DType::F32)
 }
 
 /// True when [`matmul`] would run our kernel for these operands.
@@ -166,7 +194,13 @@ pub struct Gemm;
 
 impl Gemm {
     #[cfg(target_arch = "x86_64")]
-    fn run(a: &[f32], la: &Layout, b: &[f32], lb: &Layout) -> Result<(Vec<f32>, Shape), GemmError> {
+    fn run(
+        a: &[f32],
+        la: &Layout,
+        b: &[f32],
+        lb: &Layout,
+        bias: Option<&[f32]>,
+    ) -> Result<(Vec<f32>, Shape), GemmError> {
         let (ad, bd) = (la.dims(), lb.dims());
         let shape_err = || GemmError::Shape {
             lhs: ad.to_vec(),
@@ -194,14 +228,26 @@ impl Gemm {
             })
         };
         let dims = kernel::Dims { batch, m, k, n };
-        let c = kernel::gemm(dims, view("a", a, la)?, view("b", b, lb)?, kernel::pool_threads())?;
+        let c = kernel::gemm(
+            dims,
+            view("a", a, la)?,
+            view("b", b, lb)?,
+            bias,
+            kernel::pool_threads(),
+        )?;
         let mut out = ad.to_vec();
         out[r - 1] = n;
         Ok((c, Shape::from(out)))
     }
 
     #[cfg(not(target_arch = "x86_64"))]
-    fn run(_: &[f32], _: &Layout, _: &[f32], _: &Layout) -> Result<(Vec<f32>, Shape), GemmError> {
+    fn run(
+        _: &[f32],
+        _: &Layout,
+        _: &[f32],
+        _: &Layout,
+        _: Option<&[f32]>,
+    ) -> Result<(Vec<f32>, Shape), GemmError> {
         Err(GemmError::Unsupported {
             reason: "the kernel is x86-64 only",
         })
@@ -227,7 +273,7 @@ impl candle_core::CustomOp2 for Gemm {
             }
             .into());
         };
-        let (c, shape) = Self::run(a, l1, b, l2)?;
+        let (c, shape) = Self::run(a, l1, b, l2, None)?;
         Ok((CpuStorage::F32(c), shape))
     }
 
@@ -242,6 +288,63 @@ impl candle_core::CustomOp2 for Gemm {
         let grad_a = matmul(grad, &b.t()?)?;
         let grad_b = matmul(&a.t()?, grad)?;
         Ok((Some(grad_a), Some(grad_b)))
+    }
+}
+
+/// [`Gemm`] with a bias `(n)` added to every row of the product (see [`matmul_bias`]).
+#[derive(Debug, Clone, Copy)]
+pub struct GemmBias;
+
+impl candle_core::CustomOp3 for GemmBias {
+    fn name(&self) -> &'static str {
+        "bridgevla-gemm-bias"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> candle_core::Result<(CpuStorage, Shape)> {
+        let (CpuStorage::F32(a), CpuStorage::F32(b)) = (s1, s2) else {
+            return Err(GemmError::DType {
+                lhs: s1.dtype(),
+                rhs: s2.dtype(),
+            }
+            .into());
+        };
+        let n = l2.dims().last().copied().unwrap_or(0);
+        let bias = match (s3, l3.contiguous_offsets()) {
+            (CpuStorage::F32(bias), Some((start, end))) if l3.dims() == [n] => &bias[start..end],
+            _ => {
+                return Err(GemmError::Bias {
+                    dtype: s3.dtype(),
+                    dims: l3.dims().to_vec(),
+                    n,
+                }
+                .into());
+            }
+        };
+        let (c, shape) = Gemm::run(a, l1, b, l2, Some(bias))?;
+        Ok((CpuStorage::F32(c), shape))
+    }
+
+    /// As [`Gemm`]'s, and `∂bias` = the gradient summed over every row.
+    fn bwd(
+        &self,
+        a: &Tensor,
+        b: &Tensor,
+        bias: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let grad_a = matmul(grad, &b.t()?)?;
+        let grad_b = matmul(&a.t()?, grad)?;
+        let grad_bias = grad.reshape(((), bias.elem_count()))?.sum(0)?;
+        Ok((Some(grad_a), Some(grad_b), Some(grad_bias)))
     }
 }
 
