@@ -7,7 +7,9 @@
 
 use bridgevla_model::layers::rms_norm::{rms_norm, rms_norm_composite};
 use bridgevla_model::layers::softmax::softmax_composite;
-use bridgevla_model::layers::{RotaryTable, causal_mask, scaled_dot_product_attention, softmax_last_dim};
+use bridgevla_model::layers::{
+    RotaryTable, causal_mask, scaled_dot_product_attention, silu_mul, softmax_last_dim,
+};
 use bridgevla_model::qwen2_5_vl::{NameLayout, Qwen25Vl, Qwen25VlConfig};
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};
@@ -123,6 +125,15 @@ fn rotary_matches_finite_differences() {
 }
 
 #[test]
+fn silu_mul_matches_finite_differences() {
+    // Gates from −6 to 6: both tails of the logistic function.
+    let g = (tensor(&[3, 7], 15) * 6.0).unwrap();
+    let u = tensor(&[3, 7], 16);
+    check_fd("silu_mul", &[g.clone(), u.clone()], |x| silu_mul(&x[0], &x[1]));
+    check_fd("silu_mul composite", &[g, u], |x| x[0].silu()? * &x[1]);
+}
+
+#[test]
 fn grouped_query_attention_matches_finite_differences() {
     // 4 query heads over 2 KV heads, 3 new queries after 2 cached keys, causal.
     let mask = causal_mask(3, 2, &Device::Cpu).unwrap();
@@ -160,6 +171,18 @@ fn fused_and_composite_paths_agree() {
     let angles: Vec<f32> = values(2 * 6 * 4, 12).iter().map(|v| (*v * 5.0) as f32).collect();
     let rt = RotaryTable::from_angles(&angles, 2, 6, 4, &Device::Cpu).unwrap();
     assert!(diff(rt.apply(&x).unwrap(), rt.apply_composite(&x).unwrap()) < 1e-5);
+    // Untracked, the gate is still fused (one pass): values up to ±40 reach both saturations.
+    let g = (&x * 40.0).unwrap();
+    let u = x.flip(&[3]).unwrap();
+    let composite = (g.silu().unwrap() * &u).unwrap();
+    let scale = composite
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(diff(silu_mul(&g, &u).unwrap(), composite) < 1e-6 * scale);
 }
 
 /// The f32 gradients of a fused layer (tracked, CPU) against its composite form.
@@ -228,6 +251,15 @@ fn fused_kernels_have_the_composite_gradients_in_f32() {
         &[tensor(&[2, 5, 29, 24], 24)],
         |x| rt.apply(&x[0]),
         |x| rt.apply_composite(&x[0]),
+    );
+    fused_grads_match_composite(
+        "silu_mul",
+        &[
+            (tensor(&[4, 37, 67], 25) * 8.0).unwrap(),
+            tensor(&[4, 37, 67], 26),
+        ],
+        |x| silu_mul(&x[0], &x[1]),
+        |x| x[0].silu()? * &x[1],
     );
 }
 

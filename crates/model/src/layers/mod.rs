@@ -10,6 +10,10 @@
 //! [`gemm::matmul`]: our AVX-512 f32 GEMM on the CPU, a candle op with its own backward pass, and
 //! candle's matmul elsewhere (CUDA, other dtypes, CPUs without AVX-512F), and in bf16 inside an
 //! [`autocast`] scope (mixed-precision training on GPUs).
+//!
+//! Two fusions candle has no form of run on the CPU whether tracked or not: a linear layer's bias is
+//! added in the GEMM's store ([`gemm::matmul_bias`]), and the SwiGLU gate `silu(g) ⊙ u` is one pass
+//! ([`silu_mul`]).
 
 pub mod attention;
 pub mod autocast;
@@ -19,6 +23,7 @@ pub mod mlp;
 pub mod rms_norm;
 pub mod rotary;
 pub mod rows;
+pub mod silu_mul;
 pub mod softmax;
 
 pub use attention::{causal_mask, scaled_dot_product_attention};
@@ -28,6 +33,7 @@ pub use linear::Linear;
 pub use mlp::SwiGlu;
 pub use rms_norm::RmsNorm;
 pub use rotary::RotaryTable;
+pub use silu_mul::silu_mul;
 pub use softmax::softmax_last_dim;
 
 use candle_core::Tensor;

@@ -1,4 +1,4 @@
-//! Shared plumbing of the fused row kernels (softmax, RMSNorm, rotary): the CPU custom ops of
+//! Shared plumbing of the fused row kernels (softmax, RMSNorm, rotary, the SwiGLU gate): the CPU custom ops of
 //! those layers work on contiguous `(rows, n)` buffers, one row at a time, spread over candle's
 //! own CPU threads (the ones its elementwise ops and our GEMM use, so nothing oversubscribes).
 //!

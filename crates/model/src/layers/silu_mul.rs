@@ -1,0 +1,229 @@
+//! The SwiGLU gate `silu(g) ⊙ u = g·σ(g) ⊙ u`, in one pass.
+//!
+//! Shapes: `g, u: (...) -> (...)`, equal. On the CPU (f32, f64) [`SiluMul`] computes it in one
+//! fused pass over both operands (candle's `silu` then `mul` make two passes and two outputs), with
+//! an AVX-512 exponential for f32 where the CPU has it, and its own backward:
+//! `∂g = grad ⊙ u ⊙ σ(g)·(1 + g·(1 − σ(g)))`, `∂u = grad ⊙ silu(g)`. Elsewhere (CUDA) it is
+//! candle's `silu` and `mul`.
+//!
+//! ```
+//! use bridgevla_model::layers::silu_mul;
+//! use candle_core::{Device, Tensor};
+//! let g = Tensor::new(&[0f32, 1e4], &Device::Cpu)?;
+//! let u = Tensor::new(&[5f32, 2.], &Device::Cpu)?;
+//! assert_eq!(silu_mul(&g, &u)?.to_vec1::<f32>()?, vec![0., 2e4]);
+//! # Ok::<(), candle_core::Error>(())
+//! ```
+
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
+
+use super::rows::{Real, fused_cpu, map_rows, real_storages};
+
+/// `silu(g) ⊙ u`: the fused CPU op (differentiable) where it applies, else candle's ops.
+pub fn silu_mul(g: &Tensor, u: &Tensor) -> Result<Tensor> {
+    if fused_cpu(g) && g.dtype() == u.dtype() && g.device().same_device(u.device()) && g.dims() == u.dims() {
+        g.contiguous()?.apply_op2(&u.contiguous()?, SiluMul)
+    } else {
+        g.silu()? * u
+    }
+}
+
+/// The fused `silu(g) ⊙ u` as a candle op (CPU, f32/f64), differentiable.
+#[derive(Debug, Clone, Copy)]
+pub struct SiluMul;
+
+/// The pieces of the gate that differ between f32 and f64: the logistic function.
+trait Gate: Real {
+    /// `σ(x) = 1 / (1 + e^−x)` for a whole slice, `out[i] = σ(x[i])`.
+    fn sigmoid_into(x: &[Self], out: &mut [Self]);
+}
+
+impl Gate for f64 {
+    fn sigmoid_into(x: &[f64], out: &mut [f64]) {
+        for (o, &v) in out.iter_mut().zip(x) {
+            *o = 1.0 / (1.0 + (-v).exp());
+        }
+    }
+}
+
+impl Gate for f32 {
+    fn sigmoid_into(x: &[f32], out: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: AVX-512F was just detected.
+            return unsafe { sigmoid_avx512(x, out) };
+        }
+        sigmoid_plain(x, out)
+    }
+}
+
+/// The f32 logistic function through [`exp_f32`], written branch-free so that it vectorises.
+#[inline(always)]
+fn sigmoid_plain(x: &[f32], out: &mut [f32]) {
+    for (o, &v) in out.iter_mut().zip(x) {
+        *o = 1.0 / (1.0 + exp_f32(-v));
+    }
+}
+
+/// [`sigmoid_plain`] compiled for AVX-512 (16 lanes a step).
+///
+/// # Safety
+/// The CPU supports AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn sigmoid_avx512(x: &[f32], out: &mut [f32]) {
+    sigmoid_plain(x, out)
+}
+
+/// `e^x` in f32 to about 2 ulp (Cephes' `expf`: `x = n·ln 2 + r`, a degree-6 polynomial in `r`,
+/// then `2^n` through the exponent bits), without branches; inputs are clamped to where `e^x` is a
+/// normal f32, so `e^−∞ ≈ 1e−38` (`σ(−∞) = 0` still) and NaN stays NaN.
+#[inline(always)]
+fn exp_f32(x: f32) -> f32 {
+    const LOG2E: f32 = std::f32::consts::LOG2_E;
+    // ln 2 split in two so that n·LN2_HI is exact.
+    const LN2_HI: f32 = 0.693_359_4;
+    const LN2_LO: f32 = -2.121_944_4e-4;
+    let x = x.clamp(-87.0, 88.0);
+    let n = (x * LOG2E + 0.5).floor();
+    let r = x - n * LN2_HI - n * LN2_LO;
+    let mut p = 1.987_569_1e-4_f32;
+    p = p * r + 1.398_199_9e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 0.166_666_65;
+    p = p * r + 0.5;
+    let e = p * r * r + r + 1.0;
+    // n ∈ [−126, 127] after the clamp: 2^n is a normal number.
+    e * f32::from_bits(((n as i32 + 127) << 23) as u32)
+}
+
+/// `silu(g) ⊙ u` over rows of `n` (the last dimension; the op is elementwise, rows only share the
+/// work out).
+fn silu_mul_slices<T: Gate>(g: &[T], u: &[T], n: usize) -> Vec<T> {
+    map_rows(g, n, |i, g, out| {
+        let u = &u[i * n..(i + 1) * n];
+        T::sigmoid_into(g, out);
+        for ((o, &g), &u) in out.iter_mut().zip(g).zip(u) {
+            *o = *o * g * u;
+        }
+    })
+}
+
+/// `∂g = grad ⊙ u ⊙ σ(g)·(1 + g·(1 − σ(g)))`.
+fn silu_mul_grad_g<T: Gate>(g: &[T], u: &[T], grad: &[T], n: usize) -> Vec<T> {
+    map_rows(g, n, |i, g, out| {
+        let range = i * n..(i + 1) * n;
+        T::sigmoid_into(g, out);
+        for (((o, &g), &u), &d) in out.iter_mut().zip(g).zip(&u[range.clone()]).zip(&grad[range]) {
+            let s = *o;
+            *o = d * u * s * (T::one() + g * (T::one() - s));
+        }
+    })
+}
+
+/// The row length the kernels work in: the last dimension (1 for a scalar).
+fn last_dim(layout: &Layout) -> usize {
+    layout.dims().last().copied().unwrap_or(1).max(1)
+}
+
+impl CustomOp2 for SiluMul {
+    fn name(&self) -> &'static str {
+        "bridgevla-silu-mul"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        if l1.shape() != l2.shape() {
+            candle_core::bail!(
+                "{}: g has shape {:?} but u has {:?}",
+                self.name(),
+                l1.dims(),
+                l2.dims()
+            );
+        }
+        let n = last_dim(l1);
+        let out = real_storages!(self.name(), (s1, l1, "g", s2, l2, "u"), |g, u| silu_mul_slices(
+            g, u, n
+        ));
+        Ok((out, l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        g: &Tensor,
+        u: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let grad = grad.contiguous()?;
+        let grad_g = g.apply_op3_no_bwd(u, &grad, &SiluMulGradG)?;
+        let grad_u = g.apply_op2_no_bwd(&grad, self)?;
+        Ok((Some(grad_g), Some(grad_u)))
+    }
+}
+
+/// The backward kernel of [`SiluMul`] for `g`: `(g, u, grad) -> ∂g`.
+#[derive(Debug, Clone, Copy)]
+struct SiluMulGradG;
+
+impl CustomOp3 for SiluMulGradG {
+    fn name(&self) -> &'static str {
+        "bridgevla-silu-mul-grad"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        if l1.shape() != l2.shape() || l1.shape() != l3.shape() {
+            candle_core::bail!(
+                "{}: g {:?}, u {:?} and grad {:?} differ in shape",
+                self.name(),
+                l1.dims(),
+                l2.dims(),
+                l3.dims()
+            );
+        }
+        let n = last_dim(l1);
+        let out = real_storages!(
+            self.name(),
+            (s1, l1, "g", s2, l2, "u", s3, l3, "grad"),
+            |g, u, d| silu_mul_grad_g(g, u, d, n)
+        );
+        Ok((out, l1.shape().clone()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::exp_f32;
+
+    #[test]
+    fn exp_f32_is_within_a_few_ulp_of_the_library_exp() {
+        let mut worst = 0f64;
+        for i in 0..=200_000 {
+            // The reference takes the same (f32) input.
+            let x = (-87.0 + 175.0 * i as f64 / 200_000.0) as f32;
+            let want = (x as f64).exp();
+            let got = exp_f32(x) as f64;
+            worst = worst.max(((got - want) / want).abs());
+        }
+        assert!(
+            worst < 4.0 * f32::EPSILON as f64,
+            "worst relative error {worst:e}"
+        );
+        assert!(exp_f32(f32::NAN).is_nan());
+        assert!(exp_f32(f32::NEG_INFINITY) < 1e-37);
+    }
+}
