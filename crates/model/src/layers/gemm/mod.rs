@@ -254,6 +254,22 @@ impl Gemm {
     }
 }
 
+/// The two f32 operands of a product, or the error naming their dtypes.
+fn f32_operands<'a>(s1: &'a CpuStorage, s2: &'a CpuStorage) -> Result<(&'a [f32], &'a [f32]), GemmError> {
+    match (s1, s2) {
+        (CpuStorage::F32(a), CpuStorage::F32(b)) => Ok((a, b)),
+        _ => Err(GemmError::DType {
+            lhs: s1.dtype(),
+            rhs: s2.dtype(),
+        }),
+    }
+}
+
+/// `∂a = g · bᵀ`, `∂b = aᵀ · g`, both through [`matmul`] on transposed views (no copies).
+fn product_grads(a: &Tensor, b: &Tensor, grad: &Tensor) -> candle_core::Result<(Tensor, Tensor)> {
+    Ok((matmul(grad, &b.t()?)?, matmul(&a.t()?, grad)?))
+}
+
 impl candle_core::CustomOp2 for Gemm {
     fn name(&self) -> &'static str {
         "bridgevla-gemm"
@@ -266,18 +282,12 @@ impl candle_core::CustomOp2 for Gemm {
         s2: &CpuStorage,
         l2: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (CpuStorage::F32(a), CpuStorage::F32(b)) = (s1, s2) else {
-            return Err(GemmError::DType {
-                lhs: s1.dtype(),
-                rhs: s2.dtype(),
-            }
-            .into());
-        };
+        let (a, b) = f32_operands(s1, s2)?;
         let (c, shape) = Self::run(a, l1, b, l2, None)?;
         Ok((CpuStorage::F32(c), shape))
     }
 
-    /// `∂a = g · bᵀ`, `∂b = aᵀ · g`, both through [`matmul`] on transposed views (no copies).
+    /// See [`product_grads`].
     fn bwd(
         &self,
         a: &Tensor,
@@ -285,8 +295,7 @@ impl candle_core::CustomOp2 for Gemm {
         _res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
-        let grad_a = matmul(grad, &b.t()?)?;
-        let grad_b = matmul(&a.t()?, grad)?;
+        let (grad_a, grad_b) = product_grads(a, b, grad)?;
         Ok((Some(grad_a), Some(grad_b)))
     }
 }
@@ -309,13 +318,7 @@ impl candle_core::CustomOp3 for GemmBias {
         s3: &CpuStorage,
         l3: &Layout,
     ) -> candle_core::Result<(CpuStorage, Shape)> {
-        let (CpuStorage::F32(a), CpuStorage::F32(b)) = (s1, s2) else {
-            return Err(GemmError::DType {
-                lhs: s1.dtype(),
-                rhs: s2.dtype(),
-            }
-            .into());
-        };
+        let (a, b) = f32_operands(s1, s2)?;
         let n = l2.dims().last().copied().unwrap_or(0);
         let bias = match (s3, l3.contiguous_offsets()) {
             (CpuStorage::F32(bias), Some((start, end))) if l3.dims() == [n] => &bias[start..end],
@@ -341,8 +344,7 @@ impl candle_core::CustomOp3 for GemmBias {
         _res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
-        let grad_a = matmul(grad, &b.t()?)?;
-        let grad_b = matmul(&a.t()?, grad)?;
+        let (grad_a, grad_b) = product_grads(a, b, grad)?;
         let grad_bias = grad.reshape(((), bias.elem_count()))?.sum(0)?;
         Ok((Some(grad_a), Some(grad_b), Some(grad_bias)))
     }
