@@ -94,8 +94,11 @@ fn exp_f32(x: f32) -> f32 {
     p = p * r + 0.166_666_65;
     p = p * r + 0.5;
     let e = p * r * r + r + 1.0;
-    // n ∈ [−126, 127] after the clamp: 2^n is a normal number.
-    e * f32::from_bits(((n as i32 + 127) << 23) as u32)
+    // n ∈ [−126, 127] after the clamp, so 2^n is a normal number, its biased exponent n + 127 an
+    // integer below 2^23: added to 2^23 it is the low bits of that float. (A float-to-int cast
+    // would not vectorise: its saturation is done lane by lane.)
+    let biased = (n + 127.0 + 8_388_608.0).to_bits().wrapping_sub(0x4B00_0000);
+    e * f32::from_bits(biased << 23)
 }
 
 /// `silu(g) ⊙ u` over rows of `n` (the last dimension; the op is elementwise, rows only share the
