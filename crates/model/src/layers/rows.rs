@@ -69,15 +69,17 @@ pub fn map_rows<T: Real>(x: &[T], n: usize, f: impl Fn(usize, &[T], &mut [T]) + 
     out
 }
 
-/// The output buffer shared by the tasks of one [`map_rows`] call.
+/// An output buffer shared by the threads of one pool call ([`map_rows`], the GEMM's parts), each of
+/// which writes only its own disjoint part.
 #[derive(Clone, Copy)]
-struct OutPtr<T>(*mut T);
-// SAFETY: only dereferenced inside `map_rows` on disjoint rows of a buffer that outlives the call.
+pub(crate) struct OutPtr<T>(pub(crate) *mut T);
+// SAFETY: users dereference it only on disjoint parts of a buffer that outlives the pool call they
+// share it in, so sending and sharing it between threads cannot cause a data race.
 unsafe impl<T> Send for OutPtr<T> {}
 unsafe impl<T> Sync for OutPtr<T> {}
 
 impl<T> OutPtr<T> {
-    fn get(self) -> *mut T {
+    pub(crate) fn get(self) -> *mut T {
         self.0
     }
 }

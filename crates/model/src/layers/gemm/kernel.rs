@@ -31,6 +31,7 @@ use std::cell::RefCell;
 use std::ops::Range;
 
 use super::GemmError;
+use crate::layers::rows::OutPtr;
 
 /// Rows of one micro-tile: 12 rows × 2 vectors = 24 accumulators of the 32 zmm registers, leaving
 /// room for the two B vectors and the broadcast A value.
@@ -257,14 +258,6 @@ pub fn pool_threads() -> usize {
     candle_core::utils::barrier_pool().n_workers() + 1
 }
 
-/// The output pointer shared by the threads of one product; each writes only its own [`Part`].
-#[derive(Clone, Copy)]
-struct OutPtr(*mut f32);
-// SAFETY: the pointer is only dereferenced inside `run_part`, on disjoint parts of one buffer that
-// outlives the pool's `execute_chunked` call, so sending and sharing it between threads cannot cause a data race.
-unsafe impl Send for OutPtr {}
-unsafe impl Sync for OutPtr {}
-
 thread_local! {
     /// Packing buffers reused by each thread across calls: (A block, B block).
     static PACK: RefCell<(AlignedBuf, AlignedBuf)> = const { RefCell::new((AlignedBuf::new(), AlignedBuf::new())) };
@@ -300,7 +293,7 @@ impl AlignedBuf {
 ///   and `bias`, if any, holds at least `dims.n` values;
 /// - `c` points to `dims.batch · dims.m · dims.n` writable f32 (row-major `(batch, m, n)`), and no
 ///   other thread reads or writes the elements of `part` while this runs.
-unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, bias: Option<&[f32]>, c: OutPtr, part: &Part) {
+unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, bias: Option<&[f32]>, c: OutPtr<f32>, part: &Part) {
     let Dims { m, k, n, .. } = dims;
     PACK.with_borrow_mut(|(abuf, bbuf)| {
         let kc_max = k.min(KC);
@@ -345,7 +338,7 @@ unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, bias: Option<&[f32]>, c: 
                                         kc,
                                         a_panel.as_ptr(),
                                         b_panel.as_ptr(),
-                                        c.0.add(tile),
+                                        c.get().add(tile),
                                         n,
                                         mr,
                                         nr,
