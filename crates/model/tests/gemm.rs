@@ -213,9 +213,16 @@ fn every_thread_split_gives_bit_identical_results() {
     if !gemm::available() {
         return;
     }
-    // Each case is large enough to be split: along n (a linear layer), along m (a narrow n), and
-    // by batch element (many small products).
-    for (batch, m, k, n) in [(1, 60, 300, 700), (1, 900, 300, 20), (16, 40, 64, 50)] {
+    // Each case is large enough to be split: along n (a linear layer, and a batch of products
+    // with more rows than one packed A block), along m (a narrow n), and by batch element (many
+    // small products). Where parts split along n they share one packing of A, so these cases also
+    // check that packing against the one thread's own.
+    for (batch, m, k, n) in [
+        (1, 60, 300, 700),
+        (3, 250, 300, 300),
+        (1, 900, 300, 20),
+        (16, 40, 64, 50),
+    ] {
         let a = values(batch * m * k, 7);
         let b = values(batch * k * n, 8);
         let dims = Dims { batch, m, k, n };

@@ -57,6 +57,10 @@ const SPLIT_GEMM_MIN_FLOPS: usize = 32_000_000;
 /// the operand that is not split.
 const FINE_SPLIT_MIN_FLOPS: usize = 100_000_000;
 
+/// The largest whole packing of A (in f32 values, 64 MiB) kept for the next product; a larger one
+/// (a training step's long batches) is freed after its product rather than held for the process.
+const SHARED_A_KEEP: usize = 16 << 20;
+
 /// The problem size: `batch` independent `(m × k) · (k × n)` products.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Dims {
@@ -232,13 +236,35 @@ pub fn gemm(
     }
     let parts = plan(dims, threads);
     let out = OutPtr(c.as_mut_ptr());
-    let run = |part: &Part| {
-        // SAFETY: `c` holds batch·m·n elements and outlives the scope below; the parts from `plan`
-        // are disjoint, so no two threads write the same element; the views were bounds-checked
-        // above and AVX-512F was detected.
-        unsafe { run_part(dims, &a, &b, bias, out, part) }
+    if !shares_a(dims, &parts) {
+        // SAFETY: `c` holds batch·m·n elements and outlives the call; the parts from `plan` are
+        // disjoint; the views were bounds-checked above and AVX-512F was detected.
+        run_parts(&parts, |part| unsafe {
+            run_part(dims, &a, &b, bias, None, out, part)
+        });
+        return Ok(c);
+    }
+    let run_shared = |buf: &mut AlignedBuf| {
+        let packed = buf.get(packed_a_len(dims));
+        // SAFETY: as above; AVX-512F was detected and `packed` has the length `pack_a_shared` needs.
+        unsafe { pack_a_shared(dims, &a, packed) };
+        let packed = &*packed;
+        // SAFETY: as above, and `packed` holds all of A, packed by `pack_a_shared`.
+        run_parts(&parts, |part| unsafe {
+            run_part(dims, &a, &b, bias, Some(packed), out, part)
+        });
     };
-    if let [one] = parts.as_slice() {
+    if packed_a_len(dims) <= SHARED_A_KEEP {
+        SHARED_A.with_borrow_mut(run_shared);
+    } else {
+        run_shared(&mut AlignedBuf::new());
+    }
+    Ok(c)
+}
+
+/// Runs `run` on every part, on the calling thread alone or shared over candle's CPU pool.
+fn run_parts(parts: &[Part], run: impl Fn(&Part) + Sync) {
+    if let [one] = parts {
         run(one);
     } else {
         // candle's elementwise ops already keep these threads busy (its idle workers spin before they
@@ -250,7 +276,69 @@ pub fn gemm(
             }
         });
     }
-    Ok(c)
+}
+
+/// Whether A is packed once for the whole product, before the parts run, rather than by each part
+/// for each of its column blocks: worth it when several parts (or column blocks) share A's rows.
+/// Each part would otherwise pack all of A again, which for the vision tower's products is more
+/// packing than the weight itself.
+fn shares_a(dims: Dims, parts: &[Part]) -> bool {
+    let whole_rows = parts
+        .iter()
+        .all(|p| p.rows == (0..dims.m) && p.batches == (0..dims.batch));
+    let packings: usize = parts.iter().map(|p| p.cols.len().div_ceil(NC)).sum();
+    whole_rows && packings > 1
+}
+
+/// Rows of A padded to whole micro-panels.
+fn padded_rows(m: usize) -> usize {
+    m.div_ceil(MR) * MR
+}
+
+/// The length of A packed whole: every batch element's rows, padded to MR, at every depth.
+fn packed_a_len(dims: Dims) -> usize {
+    dims.batch * padded_rows(dims.m) * dims.k
+}
+
+/// Where A's depth block starting at `pc` of batch element `t` begins in the whole packing: the
+/// blocks are laid out one after the other, each `padded_rows(m) × kc` in MR-row panels, so row
+/// panel `i / MR` of that block starts `i · kc` further on.
+fn packed_a_block(dims: Dims, t: usize, pc: usize) -> usize {
+    padded_rows(dims.m) * (t * dims.k + pc)
+}
+
+/// Packs all of A into `dst` (length [`packed_a_len`]) in the layout of [`packed_a_block`], in tasks
+/// of MC rows by one depth block shared over candle's CPU pool.
+///
+/// # Safety
+/// The CPU supports AVX-512F, `a` was bounds-checked for `dims`, and `dst` has length
+/// [`packed_a_len`]`(dims)`.
+unsafe fn pack_a_shared(dims: Dims, a: &MatRef, dst: &mut [f32]) {
+    let Dims { batch, m, k, .. } = dims;
+    let (row_blocks, depth_blocks) = (m.div_ceil(MC), k.div_ceil(KC));
+    let tasks = batch * depth_blocks * row_blocks;
+    let out = OutPtr(dst.as_mut_ptr());
+    let run = |task: usize| {
+        let (t, rest) = (
+            task / (depth_blocks * row_blocks),
+            task % (depth_blocks * row_blocks),
+        );
+        let (pc, ic) = (rest / row_blocks * KC, rest % row_blocks * MC);
+        let (kc, mc) = (KC.min(k - pc), MC.min(m - ic));
+        let start = packed_a_block(dims, t, pc) + ic * kc;
+        // SAFETY: the tasks' ranges are disjoint (distinct blocks, or distinct rows of one block) and
+        // end inside `dst`: the block holds padded_rows(m)·kc values and ic + mc.div_ceil(MR)·MR ≤
+        // padded_rows(m). AVX-512F is present and `a` is in bounds (caller).
+        unsafe {
+            let panels = std::slice::from_raw_parts_mut(out.get().add(start), mc.div_ceil(MR) * MR * kc);
+            pack_a(panels, a, a.offset + t * a.batch_stride, ic, mc, pc, kc);
+        }
+    };
+    if tasks == 1 {
+        run(0);
+    } else {
+        candle_core::utils::barrier_pool().execute_chunked(tasks, |range| range.for_each(run));
+    }
 }
 
 /// The threads of candle's CPU pool, the calling thread included: what [`gemm`] shares a product over.
@@ -261,6 +349,9 @@ pub fn pool_threads() -> usize {
 thread_local! {
     /// Packing buffers reused by each thread across calls: (A block, B block).
     static PACK: RefCell<(AlignedBuf, AlignedBuf)> = const { RefCell::new((AlignedBuf::new(), AlignedBuf::new())) };
+    /// All of A packed once, shared by the parts of one product (see [`shares_a`]); it lives on the
+    /// thread that calls [`gemm`], and holds at most [`SHARED_A_KEEP`] values.
+    static SHARED_A: RefCell<AlignedBuf> = const { RefCell::new(AlignedBuf::new()) };
 }
 
 /// A growable f32 buffer whose working slice starts on a 64-byte (cache-line) boundary, so every
@@ -285,19 +376,34 @@ impl AlignedBuf {
     }
 }
 
-/// Runs one part of the product on the calling thread.
+/// Runs one part of the product on the calling thread, packing its own blocks of A unless
+/// `packed_a` holds all of A already.
 ///
 /// # Safety
 /// - the CPU supports AVX-512F;
 /// - `a` and `b` were bounds-checked for `dims` (every element they address is inside the slice),
 ///   and `bias`, if any, holds at least `dims.n` values;
+/// - `packed_a`, if any, is A packed by [`pack_a_shared`] for `dims`;
 /// - `c` points to `dims.batch · dims.m · dims.n` writable f32 (row-major `(batch, m, n)`), and no
 ///   other thread reads or writes the elements of `part` while this runs.
-unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, bias: Option<&[f32]>, c: OutPtr<f32>, part: &Part) {
+unsafe fn run_part(
+    dims: Dims,
+    a: &MatRef,
+    b: &MatRef,
+    bias: Option<&[f32]>,
+    packed_a: Option<&[f32]>,
+    c: OutPtr<f32>,
+    part: &Part,
+) {
     let Dims { m, k, n, .. } = dims;
     PACK.with_borrow_mut(|(abuf, bbuf)| {
         let kc_max = k.min(KC);
-        let a_pack = abuf.get(MC.min(part.rows.len()).div_ceil(MR) * MR * kc_max);
+        let a_len = if packed_a.is_some() {
+            0
+        } else {
+            MC.min(part.rows.len()).div_ceil(MR) * MR * kc_max
+        };
+        let a_own = abuf.get(a_len);
         let b_pack = bbuf.get(NC.min(part.cols.len()).div_ceil(NR) * NR * kc_max);
         for t in part.batches.clone() {
             let a_base = a.offset + t * a.batch_stride;
@@ -311,12 +417,19 @@ unsafe fn run_part(dims: Dims, a: &MatRef, b: &MatRef, bias: Option<&[f32]>, c: 
                     unsafe { pack_b(b_pack, b, b_base, pc, kc, jc, nc) };
                     for ic in part.rows.clone().step_by(MC) {
                         let mc = MC.min(part.rows.end - ic);
-                        unsafe { pack_a(a_pack, a, a_base, ic, mc, pc, kc) };
+                        // The rows ic.. of this depth block, packed, whichever buffer holds them.
+                        let a_block = match packed_a {
+                            Some(all) => &all[packed_a_block(dims, t, pc) + ic * kc..],
+                            None => {
+                                unsafe { pack_a(a_own, a, a_base, ic, mc, pc, kc) };
+                                &*a_own
+                            }
+                        };
                         // The A micro-panel (MR × KC, 12 KiB) stays in L1 while the B micro-panels
                         // of the block stream from L2 past it.
                         for ir in (0..mc).step_by(MR) {
                             let mr = MR.min(mc - ir);
-                            let a_panel = &a_pack[ir * kc..(ir + MR) * kc];
+                            let a_panel = &a_block[ir * kc..(ir + MR) * kc];
                             for jr in (0..nc).step_by(NR) {
                                 let nr = NR.min(nc - jr);
                                 let b_panel = &b_pack[jr * kc..(jr + NR) * kc];
