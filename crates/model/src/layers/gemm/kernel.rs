@@ -54,8 +54,13 @@ const SPLIT_GEMM_MIN_FLOPS: usize = 32_000_000;
 /// Products above this many flops are cut into two parts per thread, which the pool's threads take
 /// as they become free: on a machine shared with other processes one descheduled thread then
 /// delays the product by half a part rather than by a whole one. The cost is one more packing of
-/// the operand that is not split.
+/// the operand that is not split (none for A split by columns: it is packed once, see `shares_a`).
 const FINE_SPLIT_MIN_FLOPS: usize = 100_000_000;
+/// Wide products split by columns get up to four parts per thread, as long as each part keeps at
+/// least this many NR-column tiles: a narrower part re-reads all of packed A for too few columns
+/// (measured on the 3B prefix: 4 parts per thread are 3-4 % faster for the LLM's gate/up and the
+/// vision MLP's up projection, and 15 % slower for the down projections when they are 8 tiles wide).
+const MIN_PART_TILES: usize = 16;
 
 /// The largest whole packing of A (in f32 values, 64 MiB) kept for the next product; a larger one
 /// (a training step's long batches) is freed after its product rather than held for the process.
@@ -118,7 +123,7 @@ pub struct Part {
 /// Splits `dims` into disjoint parts of the output for `threads` threads. Small products stay
 /// whole; batches of small products are shared by batch element; a large product is split along
 /// n (each part packs only its own columns of B, the weight in `x · Wᵀ`) unless n is too narrow,
-/// then along m. Above [`FINE_SPLIT_MIN_FLOPS`] there are two parts per thread.
+/// then along m. Above [`FINE_SPLIT_MIN_FLOPS`] there are two to four parts per thread.
 pub fn plan(dims: Dims, threads: usize) -> Vec<Part> {
     let Dims { batch, m, k, n } = dims;
     let whole = Part {
@@ -130,13 +135,10 @@ pub fn plan(dims: Dims, threads: usize) -> Vec<Part> {
     if threads <= 1 || batch * gemm_flops < PARALLEL_MIN_FLOPS {
         return vec![whole];
     }
-    let threads = if batch * gemm_flops >= FINE_SPLIT_MIN_FLOPS {
-        2 * threads
-    } else {
-        threads
-    };
-    if batch >= threads && (gemm_flops < SPLIT_GEMM_MIN_FLOPS || batch % threads == 0) {
-        return split(batch, threads, 1)
+    let fine = batch * gemm_flops >= FINE_SPLIT_MIN_FLOPS;
+    let parts = if fine { 2 * threads } else { threads };
+    if batch >= parts && (gemm_flops < SPLIT_GEMM_MIN_FLOPS || batch % parts == 0) {
+        return split(batch, parts, 1)
             .into_iter()
             .map(|batches| Part {
                 batches,
@@ -147,8 +149,13 @@ pub fn plan(dims: Dims, threads: usize) -> Vec<Part> {
     }
     let n_tiles = n.div_ceil(NR);
     let m_tiles = m.div_ceil(MR);
-    if n_tiles >= 2 * threads || n_tiles >= m_tiles {
-        split(n, threads, NR)
+    if n_tiles >= 2 * parts || n_tiles >= m_tiles {
+        let parts = if fine {
+            threads * (n_tiles / (threads * MIN_PART_TILES)).clamp(2, 4)
+        } else {
+            parts
+        };
+        split(n, parts, NR)
             .into_iter()
             .map(|cols| Part {
                 batches: 0..batch,
@@ -157,7 +164,7 @@ pub fn plan(dims: Dims, threads: usize) -> Vec<Part> {
             })
             .collect()
     } else {
-        split(m, threads, MR)
+        split(m, parts, MR)
             .into_iter()
             .map(|rows| Part {
                 batches: 0..batch,
@@ -719,6 +726,16 @@ mod tests {
         };
         let cols: Vec<_> = plan(linear, 2).into_iter().map(|p| p.cols).collect();
         assert_eq!(cols, vec![0..512, 512..1024, 1024..1536, 1536..2048]);
+        // A wide product gets four parts per thread, a 3420-wide one three (each ≥ 16 tiles).
+        let gate = Dims { n: 11008, ..linear };
+        assert_eq!(plan(gate, 2).len(), 8);
+        let vision_up = Dims {
+            m: 768,
+            k: 1280,
+            n: 3420,
+            ..linear
+        };
+        assert_eq!(plan(vision_up, 2).len(), 6);
         let tall = Dims {
             batch: 1,
             m: 4096,
