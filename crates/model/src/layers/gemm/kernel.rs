@@ -9,10 +9,13 @@
 //! ```text
 //! for jc in 0..n step NC            B block (KC × NC, 1 MiB) stays in L2
 //!   for pc in 0..k step KC          pack B[pc.., jc..] into NR-column panels
-//!     for ic in 0..m step MC        pack A[ic.., pc..] into MR-row panels
+//!     for ic in 0..m step MC        pack A[ic.., pc..] into MR-row panels (or find it packed)
 //!       for ir in 0..MC step MR     one A micro-panel (MR × KC, 12 KiB) stays in L1
 //!         for jr in 0..NC step NR   micro-kernel: C[MR × NR] (+)= Ã[MR × KC] · B̃[KC × NR]
 //! ```
+//!
+//! When a product is split by columns, every part would pack the same rows of A, so A is packed
+//! whole once before the parts start ([`gemm`] with `shares_a`) and the parts only pack B.
 //!
 //! The kernel broadcasts A and loads B as vectors, so A's micro-panel plays the part BLIS gives
 //! the broadcast operand: the small one that sits in L1 while the vector operand streams from L2.
@@ -58,8 +61,9 @@ const SPLIT_GEMM_MIN_FLOPS: usize = 32_000_000;
 const FINE_SPLIT_MIN_FLOPS: usize = 100_000_000;
 /// Wide products split by columns get up to four parts per thread, as long as each part keeps at
 /// least this many NR-column tiles: a narrower part re-reads all of packed A for too few columns
-/// (measured on the 3B prefix: 4 parts per thread are 3-4 % faster for the LLM's gate/up and the
-/// vision MLP's up projection, and 15 % slower for the down projections when they are 8 tiles wide).
+/// (measured on the 3B prefix's products, in one process: 4 parts per thread were 3-4 % faster for
+/// the LLM's gate/up and the vision MLP's up projection, but 2-5 % slower for the down projections at
+/// 5-8 tiles per part, and 15-18 % slower at 2-4).
 const MIN_PART_TILES: usize = 16;
 
 /// The largest whole packing of A (in f32 values, 64 MiB) kept for the next product; a larger one
