@@ -61,12 +61,25 @@ pub fn map_rows<T: Real>(x: &[T], n: usize, f: impl Fn(usize, &[T], &mut [T]) + 
             f(i, &x[i * n..(i + 1) * n], &mut dst[k * n..(k + 1) * n]);
         }
     };
+    run_tasks(tasks, run);
+    out
+}
+
+/// Runs `run(0..tasks)`, on the calling thread alone for one task, else shared over candle's CPU
+/// pool, whose threads claim the tasks one at a time. candle's elementwise ops already keep these
+/// threads busy (its idle workers spin before they park): a second pool would put four busy threads
+/// on two cores, and each call would wait on the spinning ones.
+pub(crate) fn run_tasks(tasks: usize, run: impl Fn(usize) + Sync) {
     if tasks == 1 {
         run(0);
     } else {
-        candle_core::utils::barrier_pool().execute_chunked(tasks, |range| range.for_each(run));
+        candle_core::utils::barrier_pool().execute_chunked(tasks, |range| range.for_each(&run));
     }
-    out
+}
+
+/// The row length the row kernels work in: the last dimension (1 for a scalar).
+pub(crate) fn last_dim(layout: &Layout) -> usize {
+    layout.dims().last().copied().unwrap_or(1)
 }
 
 /// An output buffer shared by the threads of one pool call ([`map_rows`], the GEMM's parts), each of

@@ -17,7 +17,7 @@
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 
-use super::rows::{Real, fused_cpu, map_rows, real_storages};
+use super::rows::{Real, fused_cpu, last_dim, map_rows, real_storages};
 
 /// `silu(g) ⊙ u`: the fused CPU op (differentiable) where it applies, else candle's ops.
 pub fn silu_mul(g: &Tensor, u: &Tensor) -> Result<Tensor> {
@@ -123,11 +123,6 @@ fn silu_mul_grad_g<T: Gate>(g: &[T], u: &[T], grad: &[T], n: usize) -> Vec<T> {
             *o = d * u * s * (T::one() + g * (T::one() - s));
         }
     })
-}
-
-/// The row length the kernels work in: the last dimension (1 for a scalar).
-fn last_dim(layout: &Layout) -> usize {
-    layout.dims().last().copied().unwrap_or(1).max(1)
 }
 
 impl CustomOp2 for SiluMul {

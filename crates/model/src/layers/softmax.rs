@@ -18,7 +18,7 @@
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, D, Layout, Result, Shape, Tensor};
 
 use super::is_tracked;
-use super::rows::{Real, fused_cpu, map_rows, real_storages};
+use super::rows::{Real, fused_cpu, last_dim, map_rows, real_storages};
 
 /// Softmax over the last dimension: candle's fused kernel when untracked, ours (with a backward
 /// pass) when tracked on the CPU, the differentiable composite otherwise.
@@ -63,10 +63,6 @@ fn softmax_grad_rows<T: Real>(y: &[T], g: &[T], n: usize) -> Vec<T> {
             *o = y * (g - dot);
         }
     })
-}
-
-fn last_dim(layout: &Layout) -> usize {
-    layout.dims().last().copied().unwrap_or(1)
 }
 
 impl CustomOp1 for SoftmaxLastDim {

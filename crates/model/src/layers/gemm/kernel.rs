@@ -34,7 +34,7 @@ use std::cell::RefCell;
 use std::ops::Range;
 
 use super::GemmError;
-use crate::layers::rows::OutPtr;
+use crate::layers::rows::{OutPtr, run_tasks};
 
 /// Rows of one micro-tile: 12 rows × 2 vectors = 24 accumulators of the 32 zmm registers, leaving
 /// room for the two B vectors and the broadcast A value.
@@ -250,8 +250,8 @@ pub fn gemm(
     if !shares_a(dims, &parts) {
         // SAFETY: `c` holds batch·m·n elements and outlives the call; the parts from `plan` are
         // disjoint; the views were bounds-checked above and AVX-512F was detected.
-        run_parts(&parts, |part| unsafe {
-            run_part(dims, &a, &b, bias, None, out, part)
+        run_tasks(parts.len(), |i| unsafe {
+            run_part(dims, &a, &b, bias, None, out, &parts[i])
         });
         return Ok(c);
     }
@@ -261,8 +261,8 @@ pub fn gemm(
         unsafe { pack_a_shared(dims, &a, packed) };
         let packed = &*packed;
         // SAFETY: as above, and `packed` holds all of A, packed by `pack_a_shared`.
-        run_parts(&parts, |part| unsafe {
-            run_part(dims, &a, &b, bias, Some(packed), out, part)
+        run_tasks(parts.len(), |i| unsafe {
+            run_part(dims, &a, &b, bias, Some(packed), out, &parts[i])
         });
     };
     if packed_a_len(dims) <= SHARED_A_KEEP {
@@ -271,22 +271,6 @@ pub fn gemm(
         run_shared(&mut AlignedBuf::new());
     }
     Ok(c)
-}
-
-/// Runs `run` on every part, on the calling thread alone or shared over candle's CPU pool.
-fn run_parts(parts: &[Part], run: impl Fn(&Part) + Sync) {
-    if let [one] = parts {
-        run(one);
-    } else {
-        // candle's elementwise ops already keep these threads busy (its idle workers spin before they
-        // park): a second pool would put four busy threads on two cores, and each product would wait
-        // on the spinning ones. Threads claim the parts one at a time.
-        candle_core::utils::barrier_pool().execute_chunked(parts.len(), |range| {
-            for part in &parts[range] {
-                run(part);
-            }
-        });
-    }
 }
 
 /// Whether A is packed once for the whole product, before the parts run, rather than by each part
@@ -345,11 +329,7 @@ unsafe fn pack_a_shared(dims: Dims, a: &MatRef, dst: &mut [f32]) {
             pack_a(panels, a, a.offset + t * a.batch_stride, ic, mc, pc, kc);
         }
     };
-    if tasks == 1 {
-        run(0);
-    } else {
-        candle_core::utils::barrier_pool().execute_chunked(tasks, |range| range.for_each(run));
-    }
+    run_tasks(tasks, run);
 }
 
 /// The threads of candle's CPU pool, the calling thread included: what [`gemm`] shares a product over.
