@@ -381,6 +381,9 @@ pub struct BenchPrefixArgs {
     pub prompt_tokens: usize,
     #[arg(long, default_value_t = 5)]
     pub iters: usize,
+    /// Keep the linear layers' weights as tensors instead of packing them for inference.
+    #[arg(long)]
+    pub unpacked: bool,
     #[arg(long)]
     pub json: bool,
 }

@@ -10,7 +10,7 @@
 //! `GEMM_CASE=<substring>` picks cases (both sides), `GEMM_OURS_ONLY=1` skips candle.
 //!
 //! Each case is `name batch m k n layout`: `linear` is `x (m, k) · Wᵀ` with `W (n, k)` (the layers'
-//! `Linear`), `nn` is `a (batch, m, k) · b (batch, k, n)` with both contiguous, `nt` is
+//! `Linear`; `packed_*` is the same product with W packed for inference, `PackedLinear`), `nn` is `a (batch, m, k) · b (batch, k, n)` with both contiguous, `nt` is
 //! `a · bᵀ` with `b (batch, n, k)` (attention scores). Prints one JSON object per case (the median of
 //! the timed runs) and a summary line.
 
@@ -77,6 +77,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         let flops = 2.0 * (batch * m * k * n) as f64;
         let ours = time(seconds, || gemm::matmul(&a, &b))?;
+        // A linear layer's weight packed once for inference (`b` is the view Wᵀ of W (n, k)).
+        let packed = match layout {
+            "linear" => match gemm::PackedLinear::new(&b.t()?, None)? {
+                Some(w) => time(seconds, || w.forward(&a))?,
+                None => f64::NAN,
+            },
+            _ => f64::NAN,
+        };
         let candle = if skip_candle {
             f64::NAN
         } else {
@@ -90,6 +98,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 "case": name, "batch": batch, "m": m, "k": k, "n": n, "layout": layout,
                 "ours_ms": ours * 1e3, "candle_ms": candle * 1e3,
                 "ours_gflops": flops / ours / 1e9, "candle_gflops": flops / candle / 1e9,
+                "packed_ms": packed * 1e3, "packed_gflops": flops / packed / 1e9,
                 "ours_kernel": gemm::uses_kernel(&a, &b),
             })
         );

@@ -23,7 +23,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let iters: usize = get(5, "3").parse()?;
     let device = bridgevla_model::default_device()?;
     let json = match mode.as_str() {
-        "prefix" => serde_json::to_string(&bench_prefix(&cfg, n, size, prompt, iters, &device)?)?,
+        "prefix" => serde_json::to_string(&bench_prefix(
+            &cfg,
+            n,
+            size,
+            prompt,
+            iters,
+            std::env::var_os("UNPACKED").is_some(),
+            &device,
+        )?)?,
         "train-step" => serde_json::to_string(&bench_train_step(&cfg, n, size, prompt, iters, &device)?)?,
         other => return Err(format!("unknown mode {other} (prefix | train-step)").into()),
     };

@@ -1,7 +1,8 @@
 //! Our CPU GEMM (`layers::gemm`) against a naive f64 product on random and edge shapes, through
 //! transposed, strided and non-contiguous views; its thread split (bit-identical for every plan); its
-//! backward pass against candle's matmul, the exact f64 gradients and central differences; and the
-//! routing to candle's matmul where the kernel does not apply.
+//! backward pass against candle's matmul, the exact f64 gradients and central differences; weights
+//! packed for inference (bit-identical to the view path); and the routing to candle's matmul where
+//! the kernel does not apply.
 
 use bridgevla_model::layers::gemm::{self, Gemm, matmul};
 use bridgevla_model::layers::{Linear, is_tracked};
@@ -204,6 +205,125 @@ fn empty_and_zero_depth_products() {
         &tensor(&[3, 4], 1),
     );
     assert_eq!(no_rows.dims(), &[0, 4]);
+}
+
+#[test]
+fn packed_weights_give_the_view_paths_products_bit_for_bit() {
+    use gemm::kernel::{Dims, MatRef, PackedB, gemm as run, gemm_packed};
+    if !gemm::available() {
+        return;
+    }
+    // `x · Wᵀ` with W (n, k): one row (a decoding step), edge panels in every dimension, several
+    // depth blocks, and products split over threads into parts of one or several packed blocks.
+    for (m, k, n) in [
+        (1, 7, 5),
+        (13, 300, 33),
+        (50, 513, 64),
+        (226, 600, 1100),
+        (300, 260, 2100),
+    ] {
+        let x = values(m * k, 11);
+        let w = values(n * k, 12);
+        let bias = values(n, 13);
+        let xv = MatRef {
+            data: &x,
+            offset: 0,
+            batch_stride: 0,
+            row_stride: k,
+            col_stride: 1,
+        };
+        let wt = MatRef {
+            data: &w,
+            offset: 0,
+            batch_stride: 0,
+            row_stride: 1,
+            col_stride: k,
+        };
+        let packed = PackedB::new(wt, k, n).unwrap();
+        let dims = Dims { batch: 1, m, k, n };
+        for threads in [1, 2, 3] {
+            for bias in [None, Some(&bias[..])] {
+                let want = run(dims, xv, wt, bias, threads).unwrap();
+                let got = gemm_packed(dims, xv, &packed, bias, threads).unwrap();
+                assert!(
+                    got == want,
+                    "{dims:?}, {threads} threads, bias {}: packed differs",
+                    bias.is_some()
+                );
+            }
+        }
+        let xt = Tensor::from_vec(x.clone(), (m, k), &Device::Cpu).unwrap();
+        let wtt = Tensor::from_vec(w.clone(), (n, k), &Device::Cpu)
+            .unwrap()
+            .t()
+            .unwrap();
+        let got = gemm_packed(dims, xv, &packed, None, 2).unwrap();
+        let got = Tensor::from_vec(got, (m, n), &Device::Cpu).unwrap();
+        assert!(rel_err(&got, &reference(&xt, &wtt)) <= 1e-5);
+    }
+    // A packed weight refuses a product of another depth or a batch.
+    let w = values(40 * 30, 14);
+    let wt = MatRef {
+        data: &w,
+        offset: 0,
+        batch_stride: 0,
+        row_stride: 1,
+        col_stride: 30,
+    };
+    let packed = PackedB::new(wt, 30, 40).unwrap();
+    let x = values(8 * 31, 15);
+    let xv = MatRef {
+        data: &x,
+        offset: 0,
+        batch_stride: 0,
+        row_stride: 31,
+        col_stride: 1,
+    };
+    let err = gemm_packed(
+        Dims {
+            batch: 1,
+            m: 8,
+            k: 31,
+            n: 40,
+        },
+        xv,
+        &packed,
+        None,
+        1,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("(30 × 40)"), "{err}");
+}
+
+#[test]
+fn a_linear_layer_packed_for_inference_keeps_its_outputs_and_refuses_gradients() {
+    if !gemm::available() {
+        return;
+    }
+    let (w, b) = (tensor(&[70, 90], 21), tensor(&[70], 22));
+    let x = tensor(&[2, 30, 90], 23);
+    for bias in [None, Some(b.clone())] {
+        let plain = Linear::from_weights(w.clone(), bias.clone());
+        let mut packed = plain.clone();
+        assert!(packed.pack_for_inference().unwrap());
+        assert!(packed.weight().is_none());
+        let (want, got) = (plain.forward(&x).unwrap(), packed.forward(&x).unwrap());
+        assert_eq!(got.dims(), [2, 30, 70]);
+        let diff = (got - want).unwrap().abs().unwrap().max_all().unwrap();
+        assert_eq!(diff.to_scalar::<f32>().unwrap(), 0.0);
+    }
+    // Trainable weights stay as they are, so training is never cut off by a packed layer.
+    let var = Var::from_tensor(&w).unwrap();
+    let mut trained = Linear::from_weights(var.as_tensor().clone(), None);
+    assert!(!trained.pack_for_inference().unwrap());
+    assert!(trained.weight().is_some());
+    // A tracked input through a packed layer: the backward pass fails instead of dropping ∂x.
+    let mut packed = Linear::from_weights(w, None);
+    assert!(packed.pack_for_inference().unwrap());
+    let xv = Var::from_tensor(&x).unwrap();
+    let y = packed.forward(xv.as_tensor()).unwrap();
+    let err = y.sum_all().unwrap().backward().unwrap_err();
+    assert!(err.to_string().contains("bridgevla-packed-linear"), "{err}");
 }
 
 #[cfg(target_arch = "x86_64")]

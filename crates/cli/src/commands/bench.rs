@@ -44,6 +44,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
                 a.image_size,
                 a.prompt_tokens,
                 a.iters,
+                a.unpacked,
                 &device,
             )?;
             serde_json::to_value(r)?

@@ -18,7 +18,12 @@ pub fn run(cmd: VlmCommand) -> anyhow::Result<ExitCode> {
 
 fn run_generate(a: VlmGenerateArgs) -> anyhow::Result<ExitCode> {
     let device = bridgevla_model::default_device().context("opening the compute device")?;
-    let bundle = load_folder(&a.model, &device).with_context(|| format!("loading {}", a.model.display()))?;
+    let mut bundle =
+        load_folder(&a.model, &device).with_context(|| format!("loading {}", a.model.display()))?;
+    bundle
+        .model
+        .pack_for_inference()
+        .context("packing the weights for inference")?;
     let out = generate(&bundle, &a.image, &a.prompt, a.max_new_tokens)
         .with_context(|| format!("generating from {}", a.image.display()))?;
     if a.json {

@@ -3,6 +3,9 @@
 //! Shapes: `x: (..., in) -> y: (..., out)`. Leading dimensions are flattened into one matmul so
 //! the weight is never broadcast (candle's broadcast matmul would copy it per batch element).
 //!
+//! For inference on the CPU, [`Linear::pack_for_inference`] replaces the weight by a
+//! [`PackedLinear`], packed once for our GEMM; a packed layer records no backward pass.
+//!
 //! ```
 //! use bridgevla_model::layers::Linear;
 //! use candle_core::{Device, Tensor};
@@ -17,13 +20,21 @@
 use candle_core::{Result, Tensor};
 use candle_nn::{Init, VarBuilder};
 
+use super::gemm::PackedLinear;
 use super::{matmul, matmul_bias};
 
 /// A linear layer whose parameters are named `weight` and `bias` like torch's `nn.Linear`.
 #[derive(Debug, Clone)]
 pub struct Linear {
-    weight: Tensor,
+    weight: Weight,
     bias: Option<Tensor>,
+}
+
+/// The weight as a tensor, or packed for inference by [`Linear::pack_for_inference`].
+#[derive(Debug, Clone)]
+enum Weight {
+    Tensor(Tensor),
+    Packed(PackedLinear),
 }
 
 impl Linear {
@@ -37,17 +48,42 @@ impl Linear {
         } else {
             None
         };
-        Ok(Self { weight, bias })
+        Ok(Self::from_weights(weight, bias))
     }
 
     /// Wraps existing tensors (a tied LM head reuses the embedding matrix this way).
     pub fn from_weights(weight: Tensor, bias: Option<Tensor>) -> Self {
-        Self { weight, bias }
+        Self {
+            weight: Weight::Tensor(weight),
+            bias,
+        }
     }
 
-    /// The weight, (out, in).
-    pub fn weight(&self) -> &Tensor {
-        &self.weight
+    /// The weight, (out, in); `None` once packed.
+    pub fn weight(&self) -> Option<&Tensor> {
+        match &self.weight {
+            Weight::Tensor(w) => Some(w),
+            Weight::Packed(_) => None,
+        }
+    }
+
+    /// Packs the weight for inference products on the CPU ([`PackedLinear`]) and drops this layer's
+    /// handle on the tensor, unless it is (or derives from) a variable being trained, or our kernel
+    /// does not run it. Returns whether the layer is now packed. (A weight shared with another
+    /// module, such as a tied LM head's, stays alive there, so packing it would add its size.)
+    ///
+    /// Gradients no longer flow through a packed layer: a backward pass through it fails.
+    pub fn pack_for_inference(&mut self) -> Result<bool> {
+        let weight = match &self.weight {
+            Weight::Packed(_) => return Ok(true),
+            Weight::Tensor(w) if w.track_op() => return Ok(false),
+            Weight::Tensor(w) => w,
+        };
+        let Some(packed) = PackedLinear::new(weight, self.bias.as_ref())? else {
+            return Ok(false);
+        };
+        self.weight = Weight::Packed(packed);
+        Ok(true)
     }
 
     /// `(..., in) -> (..., out)`.
@@ -56,15 +92,24 @@ impl Linear {
         let in_dim = dims[dims.len() - 1];
         let rows = x.elem_count() / in_dim.max(1);
         let x2 = x.reshape((rows, in_dim))?;
-        // Wᵀ is a view: on the CPU our GEMM packs W directly (see `gemm`).
-        let wt = self.weight.t()?;
-        let y = match &self.bias {
-            Some(b) => matmul_bias(&x2, &wt, b)?,
-            None => matmul(&x2, &wt)?,
+        let (y, out_dim) = match (&self.weight, &self.bias) {
+            (Weight::Packed(packed), _) => (packed.forward(&x2)?, packed.out_dim()),
+            // Wᵀ is a view: on the CPU our GEMM packs W directly (see `gemm`).
+            (Weight::Tensor(w), Some(b)) => (matmul_bias(&x2, &w.t()?, b)?, w.dim(0)?),
+            (Weight::Tensor(w), None) => (matmul(&x2, &w.t()?)?, w.dim(0)?),
         };
         let mut out_dims = dims.to_vec();
         let last = out_dims.len() - 1;
-        out_dims[last] = self.weight.dim(0)?;
+        out_dims[last] = out_dim;
         y.reshape(out_dims)
     }
+}
+
+/// [`Linear::pack_for_inference`] on each layer; returns how many are packed.
+pub fn pack_all(layers: &mut [&mut Linear]) -> Result<usize> {
+    let mut packed = 0;
+    for layer in layers {
+        packed += usize::from(layer.pack_for_inference()?);
+    }
+    Ok(packed)
 }

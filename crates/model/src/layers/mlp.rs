@@ -6,7 +6,7 @@
 use candle_core::{Result, Tensor};
 use candle_nn::VarBuilder;
 
-use super::{Linear, silu_mul};
+use super::{Linear, pack_all, silu_mul};
 
 /// Qwen's gated MLP.
 #[derive(Debug, Clone)]
@@ -23,6 +23,12 @@ impl SwiGlu {
             up_proj: Linear::new(vb.pp("up_proj"), dim, inter, bias)?,
             down_proj: Linear::new(vb.pp("down_proj"), inter, dim, bias)?,
         })
+    }
+
+    /// Packs the three projections for inference ([`Linear::pack_for_inference`]); returns how
+    /// many were packed.
+    pub fn pack_for_inference(&mut self) -> Result<usize> {
+        pack_all(&mut [&mut self.gate_proj, &mut self.up_proj, &mut self.down_proj])
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {

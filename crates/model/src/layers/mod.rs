@@ -29,7 +29,7 @@ pub mod softmax;
 pub use attention::{causal_mask, scaled_dot_product_attention};
 pub use autocast::{AutocastGuard, autocast};
 pub use gemm::{matmul, matmul_bias};
-pub use linear::Linear;
+pub use linear::{Linear, pack_all};
 pub use mlp::SwiGlu;
 pub use rms_norm::RmsNorm;
 pub use rotary::RotaryTable;

@@ -25,19 +25,23 @@ use crate::qwen2_5_vl::model::NameLayout;
 use crate::qwen2_5_vl::processor::ImageProcessor;
 
 /// A policy whose weights are plain tensors (memory-mapped from a checkpoint, or random for benchmarks):
-/// no variables, no gradient bookkeeping, and the layers' fused kernels.
+/// no variables, no gradient bookkeeping, the layers' fused kernels, and on the CPU the VLM's linear
+/// layers packed for inference ([`crate::qwen2_5_vl::Qwen25Vl::pack_for_inference`]).
 pub fn inference_policy(dir: &Path, device: &Device) -> Result<BridgePolicy> {
     let (cfg, vlm, chat, processor) = read_folder(dir)?;
     let weights = dir.join("model.safetensors");
     // SAFETY: a read-only map of the checkpoint's own file.
     let vb = unsafe { VarBuilder::from_mmaped_safetensors(&[&weights], DType::F32, device)? };
-    BridgePolicy::new(vb, &vlm, NameLayout::Flat, cfg, chat, processor).map_err(|e| match e {
-        candle_core::Error::CannotFindTensor { path } => ModelError::MissingWeight {
-            name: path,
-            folder: dir.to_path_buf(),
-        },
-        e => e.into(),
-    })
+    let mut policy =
+        BridgePolicy::new(vb, &vlm, NameLayout::Flat, cfg, chat, processor).map_err(|e| match e {
+            candle_core::Error::CannotFindTensor { path } => ModelError::MissingWeight {
+                name: path,
+                folder: dir.to_path_buf(),
+            },
+            e => e.into(),
+        })?;
+    policy.vlm.pack_for_inference()?;
+    Ok(policy)
 }
 
 /// A random policy of a preset with untracked weights (for `bench chunk`).
@@ -50,14 +54,9 @@ pub fn random_inference_policy(preset: &str, device: &Device) -> Result<BridgePo
         DType::F32,
         device.clone(),
     );
-    Ok(BridgePolicy::new(
-        vb,
-        &vlm,
-        NameLayout::Flat,
-        cfg,
-        chat,
-        ImageProcessor::default(),
-    )?)
+    let mut policy = BridgePolicy::new(vb, &vlm, NameLayout::Flat, cfg, chat, ImageProcessor::default())?;
+    policy.vlm.pack_for_inference()?;
+    Ok(policy)
 }
 
 fn preset_config(preset: &str) -> Result<PolicyConfig> {

@@ -79,16 +79,22 @@ pub struct PrefixBench {
     pub tokens: usize,
 }
 
-/// Median time of the prefix forward (vision tower, splice, LLM filling the KV cache).
+/// Median time of the prefix forward (vision tower, splice, LLM filling the KV cache), with the
+/// linear layers packed for inference ([`Qwen25Vl::pack_for_inference`]) unless `unpacked`.
+#[allow(clippy::too_many_arguments)]
 pub fn bench_prefix(
     cfg: &Qwen25VlConfig,
     views: usize,
     image_size: usize,
     prompt_tokens: usize,
     iters: usize,
+    unpacked: bool,
     device: &Device,
 ) -> Result<PrefixBench> {
-    let model = random_model(cfg, device)?;
+    let mut model = random_model(cfg, device)?;
+    if !unpacked {
+        model.pack_for_inference()?;
+    }
     let p = cfg.vision.patch_size;
     let grid = [1, image_size / p, image_size / p];
     let grids = vec![grid; views];

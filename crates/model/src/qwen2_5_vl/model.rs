@@ -80,6 +80,18 @@ impl Qwen25Vl {
         &self.cfg
     }
 
+    /// Packs the decoder's linear layers for inference on the CPU
+    /// ([`crate::layers::Linear::pack_for_inference`]): the same outputs, bit for bit, in the same
+    /// memory; gradients no longer flow through them. Trainable variables and other devices are
+    /// left as they are. Returns how many layers were packed.
+    ///
+    /// The vision tower keeps its weights: its products have a row per patch (768 for three
+    /// 224×224 views), enough to hide the packing on the fly, and measured slower packed (its
+    /// blocks of 512 columns re-read A twice as often as the 1024 of the unpacked path).
+    pub fn pack_for_inference(&mut self) -> candle_core::Result<usize> {
+        self.text.pack_for_inference()
+    }
+
     pub fn mrope(&self) -> &MRope {
         &self.mrope
     }

@@ -13,7 +13,7 @@ use candle_core::{Result, Tensor};
 use candle_nn::{Embedding, Init, VarBuilder};
 
 use super::config::TextConfig;
-use crate::layers::{Linear, RmsNorm, RotaryTable, SwiGlu, scaled_dot_product_attention};
+use crate::layers::{Linear, RmsNorm, RotaryTable, SwiGlu, pack_all, scaled_dot_product_attention};
 
 /// K and V of one layer, `(b, kv_heads, s, head_dim)` each.
 #[derive(Debug, Clone)]
@@ -123,6 +123,14 @@ impl DecoderLayer {
         })
     }
 
+    /// Packs the layer's projections for inference ([`Linear::pack_for_inference`]); returns how
+    /// many were packed.
+    pub fn pack_for_inference(&mut self) -> Result<usize> {
+        let a = &mut self.self_attn;
+        let attention = pack_all(&mut [&mut a.q_proj, &mut a.k_proj, &mut a.v_proj, &mut a.o_proj])?;
+        Ok(attention + self.mlp.pack_for_inference()?)
+    }
+
     /// `x: (b, s, hidden)` -> rotated `q: (b, h, s, d)` and `k, v: (b, h_kv, s, d)`.
     pub fn qkv(&self, x: &Tensor, rope: &RotaryTable) -> Result<(Tensor, Tensor, Tensor)> {
         let a = &self.self_attn;
@@ -203,6 +211,17 @@ impl TextModel {
 
     pub fn config(&self) -> &TextConfig {
         &self.cfg
+    }
+
+    /// Packs every decoder layer's projections for inference ([`Linear::pack_for_inference`]);
+    /// returns how many were packed. The LM head is left as it is: tied to the embedding it would
+    /// be stored twice, and it only ever multiplies the one row of a decoding step.
+    pub fn pack_for_inference(&mut self) -> Result<usize> {
+        let mut packed = 0;
+        for layer in &mut self.layers {
+            packed += layer.pack_for_inference()?;
+        }
+        Ok(packed)
     }
 
     pub fn layers(&self) -> &[DecoderLayer] {

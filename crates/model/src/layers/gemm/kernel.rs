@@ -17,6 +17,12 @@
 //! When a product is split by columns, every part would pack the same rows of A, so A is packed
 //! whole once before the parts start ([`gemm`] with `shares_a`) and the parts only pack B.
 //!
+//! A weight used for inference can be packed once instead ([`PackedB`], [`gemm_packed`]): the
+//! products then only read its blocks (NC = 512 columns), and each micro-kernel call prefetches a
+//! share of the next block into L2, so the weight streams in while the current block is used.
+//! Packing on the fly reads a weight's 16-row groups at a few GB/s, in a burst before each block's
+//! products; with few rows (the LLM's 226 tokens) that burst took 13-19 % of the product.
+//!
 //! The kernel broadcasts A and loads B as vectors, so A's micro-panel plays the part BLIS gives
 //! the broadcast operand: the small one that sits in L1 while the vector operand streams from L2.
 //!
@@ -26,9 +32,9 @@
 //! masked at the edges.
 
 use std::arch::x86_64::{
-    __m512, __mmask16, _MM_HINT_T0, _mm_prefetch, _mm512_add_ps, _mm512_fmadd_ps, _mm512_loadu_ps,
-    _mm512_mask_storeu_ps, _mm512_maskz_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps, _mm512_shuffle_f32x4,
-    _mm512_shuffle_ps, _mm512_storeu_ps, _mm512_unpackhi_ps, _mm512_unpacklo_ps,
+    __m512, __mmask16, _MM_HINT_T0, _MM_HINT_T1, _mm_prefetch, _mm512_add_ps, _mm512_fmadd_ps,
+    _mm512_loadu_ps, _mm512_mask_storeu_ps, _mm512_maskz_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps,
+    _mm512_shuffle_f32x4, _mm512_shuffle_ps, _mm512_storeu_ps, _mm512_unpackhi_ps, _mm512_unpacklo_ps,
 };
 use std::cell::RefCell;
 use std::ops::Range;
@@ -48,6 +54,9 @@ const KC: usize = 256;
 const MC: usize = 240;
 /// Columns of one packed B block: KC × NC × 4 B = 1 MiB of the 2 MiB L2.
 const NC: usize = 1024;
+/// Columns of one B block when B is a [`PackedB`]: the next block is prefetched into L2 while this
+/// one is used, and the two (2 × 512 KiB) must fit beside the A panels and the C tiles.
+const NC_PACKED: usize = 512;
 /// Below this many flops (2·batch·m·n·k) one thread does the whole product: waking a second
 /// thread costs a few microseconds.
 const PARALLEL_MIN_FLOPS: usize = 4_000_000;
@@ -207,12 +216,55 @@ pub fn gemm(
     bias: Option<&[f32]>,
     threads: usize,
 ) -> Result<Vec<f32>, GemmError> {
+    product(dims, a, BSource::View(b), bias, threads)
+}
+
+/// `c = a · b (+ bias)` as [`gemm`], with `b` packed in advance ([`PackedB::new`]): the product only
+/// reads its blocks, and prefetches the next one into L2 while it uses the current one. `dims.k`
+/// and `dims.n` must be `b`'s and `dims.batch` 1.
+pub fn gemm_packed(
+    dims: Dims,
+    a: MatRef,
+    b: &PackedB,
+    bias: Option<&[f32]>,
+    threads: usize,
+) -> Result<Vec<f32>, GemmError> {
+    if (dims.batch, dims.k, dims.n) != (1, b.k, b.n) {
+        return Err(GemmError::Packed {
+            k: b.k,
+            n: b.n,
+            batch: dims.batch,
+            got_k: dims.k,
+        });
+    }
+    product(dims, a, BSource::Packed(b), bias, threads)
+}
+
+/// The operand B of a product: a strided view packed block by block as the product goes, or packed
+/// whole in advance.
+#[derive(Clone, Copy)]
+enum BSource<'a> {
+    View(MatRef<'a>),
+    Packed(&'a PackedB),
+}
+
+fn product(
+    dims: Dims,
+    a: MatRef,
+    b: BSource,
+    bias: Option<&[f32]>,
+    threads: usize,
+) -> Result<Vec<f32>, GemmError> {
     if !supported() {
         return Err(GemmError::Unsupported {
             reason: "this CPU has no AVX-512F",
         });
     }
-    for (name, view, rows, cols) in [("a", &a, dims.m, dims.k), ("b", &b, dims.k, dims.n)] {
+    let mut views = vec![("a", a, dims.m, dims.k)];
+    if let BSource::View(b) = b {
+        views.push(("b", b, dims.k, dims.n));
+    }
+    for (name, view, rows, cols) in views {
         if let Some(last) = view.last_index(dims.batch, rows, cols)
             && last >= view.data.len()
         {
@@ -233,11 +285,8 @@ pub fn gemm(
         });
     }
     let len = dims.batch * dims.m * dims.n;
-    let mut c = vec![0f32; len];
-    if len == 0 {
-        return Ok(c);
-    }
-    if dims.k == 0 {
+    if len == 0 || dims.k == 0 {
+        let mut c = vec![0f32; len];
         if let Some(bias) = bias {
             for row in c.chunks_exact_mut(dims.n) {
                 row.copy_from_slice(&bias[..dims.n]);
@@ -245,24 +294,48 @@ pub fn gemm(
         }
         return Ok(c);
     }
+    // Not zeroed first: the first depth block's store writes every element (the parts cover the
+    // output), and a zeroing pass over a fresh output cost 2 % of the 3B prefix.
+    let mut c: Vec<f32> = Vec::with_capacity(len);
     let parts = plan(dims, threads);
     let out = OutPtr(c.as_mut_ptr());
-    if !shares_a(dims, &parts) {
-        // SAFETY: `c` holds batch·m·n elements and outlives the call; the parts from `plan` are
-        // disjoint; the views were bounds-checked above and AVX-512F was detected.
+    if !shares_a(dims, &b, &parts) {
+        // SAFETY: `c` has room for batch·m·n elements and outlives the call; the parts from `plan`
+        // are disjoint; the views were bounds-checked above and AVX-512F was detected.
         run_tasks(parts.len(), |i| unsafe {
             run_part(dims, &a, &b, bias, None, out, &parts[i])
         });
-        return Ok(c);
+    } else {
+        // SAFETY: as above.
+        unsafe { run_parts_sharing_a(dims, &a, &b, bias, out, &parts) };
     }
+    // SAFETY: the parts cover all batch·m·n elements (`plan`), and `run_part` writes each of them
+    // (the store of depth block 0 does not read the tile) before any is read.
+    unsafe { c.set_len(len) };
+    Ok(c)
+}
+
+/// Packs A whole once ([`pack_a_shared`]) and runs the parts on it.
+///
+/// # Safety
+/// As [`run_part`] for each of `parts`, which are disjoint and all have every row of A.
+unsafe fn run_parts_sharing_a(
+    dims: Dims,
+    a: &MatRef,
+    b: &BSource,
+    bias: Option<&[f32]>,
+    out: OutPtr<f32>,
+    parts: &[Part],
+) {
     let run_shared = |buf: &mut AlignedBuf| {
         let packed = buf.get(packed_a_len(dims));
-        // SAFETY: as above; AVX-512F was detected and `packed` has the length `pack_a_shared` needs.
-        unsafe { pack_a_shared(dims, &a, packed) };
+        // SAFETY: AVX-512F is present and `a` in bounds (caller); `packed` has the length
+        // `pack_a_shared` needs.
+        unsafe { pack_a_shared(dims, a, packed) };
         let packed = &*packed;
-        // SAFETY: as above, and `packed` holds all of A, packed by `pack_a_shared`.
+        // SAFETY: the caller's invariants, and `packed` holds all of A, packed by `pack_a_shared`.
         run_tasks(parts.len(), |i| unsafe {
-            run_part(dims, &a, &b, bias, Some(packed), out, &parts[i])
+            run_part(dims, a, b, bias, Some(packed), out, &parts[i])
         });
     };
     if packed_a_len(dims) <= SHARED_A_KEEP {
@@ -270,18 +343,17 @@ pub fn gemm(
     } else {
         run_shared(&mut AlignedBuf::new());
     }
-    Ok(c)
 }
 
 /// Whether A is packed once for the whole product, before the parts run, rather than by each part
 /// for each of its column blocks: worth it when several parts (or column blocks) share A's rows.
 /// Each part would otherwise pack all of A again, which for the vision tower's products is more
 /// packing than the weight itself.
-fn shares_a(dims: Dims, parts: &[Part]) -> bool {
+fn shares_a(dims: Dims, b: &BSource, parts: &[Part]) -> bool {
     let whole_rows = parts
         .iter()
         .all(|p| p.rows == (0..dims.m) && p.batches == (0..dims.batch));
-    let packings: usize = parts.iter().map(|p| p.cols.len().div_ceil(NC)).sum();
+    let packings: usize = parts.iter().map(|p| p.cols.len().div_ceil(b.block_cols())).sum();
     whole_rows && packings > 1
 }
 
@@ -380,13 +452,14 @@ impl AlignedBuf {
 unsafe fn run_part(
     dims: Dims,
     a: &MatRef,
-    b: &MatRef,
+    b: &BSource,
     bias: Option<&[f32]>,
     packed_a: Option<&[f32]>,
     c: OutPtr<f32>,
     part: &Part,
 ) {
     let Dims { m, k, n, .. } = dims;
+    let block_cols = b.block_cols();
     PACK.with_borrow_mut(|(abuf, bbuf)| {
         let kc_max = k.min(KC);
         let a_len = if packed_a.is_some() {
@@ -395,61 +468,97 @@ unsafe fn run_part(
             MC.min(part.rows.len()).div_ceil(MR) * MR * kc_max
         };
         let a_own = abuf.get(a_len);
-        let b_pack = bbuf.get(NC.min(part.cols.len()).div_ceil(NR) * NR * kc_max);
+        let b_len = match b {
+            BSource::View(_) => block_cols.min(part.cols.len()).div_ceil(NR) * NR * kc_max,
+            BSource::Packed(_) => 0,
+        };
+        let b_own = bbuf.get(b_len);
         for t in part.batches.clone() {
             let a_base = a.offset + t * a.batch_stride;
-            let b_base = b.offset + t * b.batch_stride;
             let c_batch = t * m * n;
-            for jc in part.cols.clone().step_by(NC) {
-                let nc = NC.min(part.cols.end - jc);
-                for pc in (0..k).step_by(KC) {
-                    let kc = KC.min(k - pc);
-                    // SAFETY (both packs): AVX-512F is present (caller).
-                    unsafe { pack_b(b_pack, b, b_base, pc, kc, jc, nc) };
-                    for ic in part.rows.clone().step_by(MC) {
-                        let mc = MC.min(part.rows.end - ic);
-                        // The rows ic.. of this depth block, packed, whichever buffer holds them.
-                        let a_block = match packed_a {
-                            Some(all) => &all[packed_a_block(dims, t, pc) + ic * kc..],
-                            None => {
-                                unsafe { pack_a(a_own, a, a_base, ic, mc, pc, kc) };
-                                &*a_own
-                            }
-                        };
-                        // The A micro-panel (MR × KC, 12 KiB) stays in L1 while the B micro-panels
-                        // of the block stream from L2 past it.
-                        for ir in (0..mc).step_by(MR) {
-                            let mr = MR.min(mc - ir);
-                            let a_panel = &a_block[ir * kc..(ir + MR) * kc];
-                            for jr in (0..nc).step_by(NR) {
-                                let nr = NR.min(nc - jr);
-                                let b_panel = &b_pack[jr * kc..(jr + NR) * kc];
-                                let tile = c_batch + (ic + ir) * n + jc + jr;
-                                // The bias is added once, by the last depth block's store, after the
-                                // partial sums: the same rounding as adding it to the product.
-                                let tile_bias = match bias {
-                                    Some(bias) if pc + kc == k => bias[jc + jr..].as_ptr(),
-                                    _ => std::ptr::null(),
-                                };
-                                // SAFETY: AVX-512F is present (caller); the panels hold kc·MR and
-                                // kc·NR elements (sliced just above); ic + ir + mr ≤ m and
-                                // jc + jr + nr ≤ n, so the tile's mr rows of nr elements (row
-                                // stride n) lie inside row-major c and its nr bias values inside
-                                // the bias (n values, caller); the tile is inside this part, which
-                                // no other thread touches (caller).
-                                unsafe {
-                                    micro_kernel(
-                                        kc,
-                                        a_panel.as_ptr(),
-                                        b_panel.as_ptr(),
-                                        c.get().add(tile),
-                                        n,
-                                        mr,
-                                        nr,
-                                        pc > 0,
-                                        tile_bias,
-                                    )
-                                }
+            // Blocks go depth first within each column block: a packed B's next block is the next
+            // depth of these columns, or the first depth of the next columns.
+            let blocks = part
+                .cols
+                .clone()
+                .step_by(block_cols)
+                .flat_map(|jc| (0..k).step_by(KC).map(move |pc| (jc, pc)));
+            let mut following = blocks.clone().skip(1);
+            for (jc, pc) in blocks {
+                let next_block = following.next();
+                let nc = block_cols.min(part.cols.end - jc);
+                let kc = KC.min(k - pc);
+                let (b_block, next): (&[f32], &[f32]) = match b {
+                    BSource::View(view) => {
+                        // SAFETY: AVX-512F is present and the view in bounds (caller).
+                        unsafe { pack_b(b_own, view, view.offset + t * view.batch_stride, pc, kc, jc, nc) };
+                        (&*b_own, &[])
+                    }
+                    BSource::Packed(packed) => {
+                        let next = next_block.map_or(&[][..], |(jn, pn)| {
+                            packed.block(pn, jn, block_cols.min(part.cols.end - jn))
+                        });
+                        (packed.block(pc, jc, nc), next)
+                    }
+                };
+                // Each micro-kernel call prefetches one line per 8 depths of the next block, so
+                // the block is in L2 by the time the calls on this one are done (for 226 rows or more).
+                let pf_step = kc.div_ceil(8) * 16;
+                let mut pf = 0;
+                for ic in part.rows.clone().step_by(MC) {
+                    let mc = MC.min(part.rows.end - ic);
+                    // The rows ic.. of this depth block, packed, whichever buffer holds them.
+                    let a_block = match packed_a {
+                        Some(all) => &all[packed_a_block(dims, t, pc) + ic * kc..],
+                        None => {
+                            // SAFETY: AVX-512F is present and `a` in bounds (caller).
+                            unsafe { pack_a(a_own, a, a_base, ic, mc, pc, kc) };
+                            &*a_own
+                        }
+                    };
+                    // The A micro-panel (MR × KC, 12 KiB) stays in L1 while the B micro-panels
+                    // of the block stream from L2 past it.
+                    for ir in (0..mc).step_by(MR) {
+                        let mr = MR.min(mc - ir);
+                        let a_panel = &a_block[ir * kc..(ir + MR) * kc];
+                        for jr in (0..nc).step_by(NR) {
+                            let nr = NR.min(nc - jr);
+                            let b_panel = &b_block[jr * kc..(jr + NR) * kc];
+                            let tile = c_batch + (ic + ir) * n + jc + jr;
+                            // The bias is added once, by the last depth block's store, after the
+                            // partial sums: the same rounding as adding it to the product.
+                            let tile_bias = match bias {
+                                Some(bias) if pc + kc == k => bias[jc + jr..].as_ptr(),
+                                _ => std::ptr::null(),
+                            };
+                            // Past the next block (or without one) the kernel prefetches its own
+                            // B panel, which is in L2 already.
+                            let prefetch = if pf < next.len() {
+                                next[pf..].as_ptr()
+                            } else {
+                                b_panel.as_ptr()
+                            };
+                            pf += pf_step;
+                            // SAFETY: AVX-512F is present (caller); the panels hold kc·MR and
+                            // kc·NR elements (sliced just above); ic + ir + mr ≤ m and
+                            // jc + jr + nr ≤ n, so the tile's mr rows of nr elements (row
+                            // stride n) lie inside row-major c and its nr bias values inside
+                            // the bias (n values, caller); the tile is inside this part, which
+                            // no other thread touches (caller); `prefetch` is null or inside
+                            // `next`, and only prefetched.
+                            unsafe {
+                                micro_kernel(
+                                    kc,
+                                    a_panel.as_ptr(),
+                                    b_panel.as_ptr(),
+                                    c.get().add(tile),
+                                    n,
+                                    mr,
+                                    nr,
+                                    pc > 0,
+                                    tile_bias,
+                                    prefetch,
+                                )
                             }
                         }
                     }
@@ -457,6 +566,80 @@ unsafe fn run_part(
             }
         }
     })
+}
+
+impl BSource<'_> {
+    /// Columns of one B block.
+    fn block_cols(&self) -> usize {
+        match self {
+            BSource::View(_) => NC,
+            BSource::Packed(_) => NC_PACKED,
+        }
+    }
+}
+
+/// A `(k × n)` operand B packed once, for every product it takes part in: a linear layer's weight
+/// at inference (`B = Wᵀ`). The layout is that of the blocks [`gemm`] packs as it goes, all of them
+/// one after the other: depth block `pc` starts at `pc · n_pad`, and in it the NR-column panel `r`
+/// (NR values for each of the block's `kc` depths) at `r · NR · kc`. Any NR-aligned range of
+/// columns of a depth block is then one contiguous run.
+#[derive(Debug, Clone)]
+pub struct PackedB {
+    data: Vec<f32>,
+    k: usize,
+    n: usize,
+}
+
+impl PackedB {
+    /// Packs `b` (one `(k × n)` matrix, any strides), sharing the work over candle's CPU pool.
+    pub fn new(b: MatRef, k: usize, n: usize) -> Result<Self, GemmError> {
+        if !supported() {
+            return Err(GemmError::Unsupported {
+                reason: "this CPU has no AVX-512F",
+            });
+        }
+        if let Some(last) = b.last_index(1, k, n)
+            && last >= b.data.len()
+        {
+            return Err(GemmError::OutOfBounds {
+                operand: "b",
+                index: last,
+                len: b.data.len(),
+            });
+        }
+        let n_pad = n.div_ceil(NR) * NR;
+        let mut data = vec![0f32; n_pad * k];
+        let out = OutPtr(data.as_mut_ptr());
+        let depth_blocks = k.div_ceil(KC);
+        run_tasks(depth_blocks, |i| {
+            let pc = i * KC;
+            let kc = KC.min(k - pc);
+            // SAFETY: the depth blocks are disjoint ranges of `data` (n_pad·kc values from
+            // pc·n_pad); AVX-512F is present and `b` in bounds (checked above).
+            unsafe {
+                let block = std::slice::from_raw_parts_mut(out.get().add(pc * n_pad), n_pad * kc);
+                pack_b(block, &b, b.offset, pc, kc, 0, n);
+            }
+        });
+        Ok(Self { data, k, n })
+    }
+
+    /// The depth of B (rows).
+    pub fn k(&self) -> usize {
+        self.k
+    }
+
+    /// The width of B (columns).
+    pub fn n(&self) -> usize {
+        self.n
+    }
+
+    /// The panels of depth block `pc` for columns `jc..jc + nc` (`jc` a multiple of NR).
+    fn block(&self, pc: usize, jc: usize, nc: usize) -> &[f32] {
+        let kc = KC.min(self.k - pc);
+        let start = pc * self.n.div_ceil(NR) * NR + jc * kc;
+        &self.data[start..start + nc.div_ceil(NR) * NR * kc]
+    }
 }
 
 /// Packs rows `i0..i0 + mc`, depth `p0..p0 + kc` of A into MR-row panels: panel `r` holds, for
@@ -610,6 +793,9 @@ fn lanes(count: usize) -> __mmask16 {
 /// - `bias` is null or points to `nr` readable f32 (the tile's columns of the bias);
 /// - `mr ≤ MR`, `nr ≤ NR`, and `c` points to `mr` rows of `nr` writable f32 with row stride `ldc`
 ///   that no other thread accesses during the call.
+///
+/// `prefetch` is where to start pulling `kc / 8` lines (of some later B block) into L2, one every 8
+/// depths; any address will do, as a prefetch never faults.
 #[target_feature(enable = "avx512f")]
 #[allow(clippy::too_many_arguments)]
 unsafe fn micro_kernel(
@@ -622,6 +808,7 @@ unsafe fn micro_kernel(
     nr: usize,
     accumulate: bool,
     bias: *const f32,
+    prefetch: *const f32,
 ) {
     // Start pulling the C tile towards L1 now: it is read (when accumulating) and written only after
     // the kc-long loop, and between depth blocks it has usually left the cache.
@@ -633,6 +820,11 @@ unsafe fn micro_kernel(
     }
     let mut acc: [[__m512; 2]; MR] = [[_mm512_setzero_ps(); 2]; MR];
     for p in 0..kc {
+        if p % 8 == 0 {
+            // A prefetch never faults; the address is inside the caller's next block (or this B
+            // panel) anyway.
+            _mm_prefetch::<_MM_HINT_T1>(prefetch.wrapping_add(p * 2) as *const i8);
+        }
         // SAFETY: p < kc, so both loads stay inside the panels (first invariant on a and b).
         let (b0, b1) = unsafe {
             (

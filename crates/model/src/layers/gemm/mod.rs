@@ -16,6 +16,7 @@
 //! The op records its backward pass (`∂a = g · bᵀ`, `∂b = aᵀ · g`, through [`matmul`] again), so
 //! tracked training graphs use it as well as untracked inference.
 //! [`matmul_bias`] adds a linear layer's bias in the kernel's store rather than in a pass of its own.
+//! [`PackedLinear`] holds a weight packed once for inference products (no backward pass).
 //!
 //! ```
 //! use bridgevla_model::layers::gemm::matmul;
@@ -64,6 +65,15 @@ pub enum GemmError {
         dtype: DType,
         dims: Vec<usize>,
         n: usize,
+    },
+    #[error(
+        "gemm: a weight packed as ({k} × {n}) cannot multiply a batch of {batch} products of depth {got_k}"
+    )]
+    Packed {
+        k: usize,
+        n: usize,
+        batch: usize,
+        got_k: usize,
     },
     #[error("gemm: operand {operand} reads index {index} of a {len}-element buffer")]
     OutOfBounds {
@@ -347,6 +357,129 @@ impl candle_core::CustomOp3 for GemmBias {
         let (grad_a, grad_b) = product_grads(a, b, grad)?;
         let grad_bias = grad.reshape(((), bias.elem_count()))?.sum(0)?;
         Ok((Some(grad_a), Some(grad_b), Some(grad_bias)))
+    }
+}
+
+/// A linear layer's weight `W (out, in)` packed once for the kernel's inference products
+/// `x · Wᵀ (+ bias)` ([`kernel::PackedB`]): the products then neither transpose W nor wait for it
+/// in bursts, the next block streaming into L2 while the kernel uses the current one. It replaces
+/// the weight (the same memory, padded to whole 32-column panels) and records no backward pass.
+#[derive(Debug, Clone)]
+pub struct PackedLinear {
+    #[cfg(target_arch = "x86_64")]
+    weight: std::sync::Arc<kernel::PackedB>,
+    bias: Option<std::sync::Arc<Vec<f32>>>,
+    out_dim: usize,
+}
+
+impl PackedLinear {
+    /// Packs `weight (out, in)` and copies `bias (out)`, or gives `None` where our kernel does not
+    /// run them: not f32 on the CPU, the kernel not [`available`], or a bias that is not `(out)`.
+    pub fn new(weight: &Tensor, bias: Option<&Tensor>) -> candle_core::Result<Option<Self>> {
+        let cpu_f32 = |t: &Tensor| t.device().is_cpu() && t.dtype() == DType::F32;
+        let (out_dim, in_dim) = weight.dims2()?;
+        if !available() || !cpu_f32(weight) || bias.is_some_and(|b| !cpu_f32(b) || b.dims() != [out_dim]) {
+            return Ok(None);
+        }
+        Self::pack(weight, bias, out_dim, in_dim).map(Some)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    fn pack(
+        weight: &Tensor,
+        bias: Option<&Tensor>,
+        out_dim: usize,
+        in_dim: usize,
+    ) -> candle_core::Result<Self> {
+        let w = weight.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+        // B = Wᵀ: element (p, j) is W[j][p].
+        let view = kernel::MatRef {
+            data: &w,
+            offset: 0,
+            batch_stride: 0,
+            row_stride: 1,
+            col_stride: in_dim,
+        };
+        let weight = std::sync::Arc::new(kernel::PackedB::new(view, in_dim, out_dim)?);
+        let bias = bias
+            .map(|b| b.to_vec1::<f32>().map(std::sync::Arc::new))
+            .transpose()?;
+        Ok(Self {
+            weight,
+            bias,
+            out_dim,
+        })
+    }
+
+    #[cfg(not(target_arch = "x86_64"))]
+    fn pack(_: &Tensor, _: Option<&Tensor>, _: usize, _: usize) -> candle_core::Result<Self> {
+        Err(GemmError::Unsupported {
+            reason: "the kernel is x86-64 only",
+        }
+        .into())
+    }
+
+    /// The layer's output width.
+    pub fn out_dim(&self) -> usize {
+        self.out_dim
+    }
+
+    /// The error for an input that is not `(rows, in)`.
+    #[cfg(target_arch = "x86_64")]
+    fn shape_error(&self, l: &Layout) -> GemmError {
+        GemmError::Shape {
+            lhs: l.dims().to_vec(),
+            rhs: vec![self.weight.k(), self.weight.n()],
+        }
+    }
+
+    /// `x (rows, in) -> (rows, out)`, f32 on the CPU. A backward pass through it fails with
+    /// candle's "backward not supported" naming this op, rather than dropping the gradient.
+    pub fn forward(&self, x: &Tensor) -> candle_core::Result<Tensor> {
+        x.apply_op1(self.clone())
+    }
+}
+
+impl candle_core::CustomOp1 for PackedLinear {
+    fn name(&self) -> &'static str {
+        "bridgevla-packed-linear"
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        let CpuStorage::F32(x) = s else {
+            return Err(GemmError::DType {
+                lhs: s.dtype(),
+                rhs: DType::F32,
+            }
+            .into());
+        };
+        let (k, n) = (self.weight.k(), self.weight.n());
+        let (&[m, in_dim], &[row_stride, col_stride]) = (l.dims(), l.stride()) else {
+            return Err(self.shape_error(l).into());
+        };
+        if in_dim != k {
+            return Err(self.shape_error(l).into());
+        }
+        let a = kernel::MatRef {
+            data: x,
+            offset: l.start_offset(),
+            batch_stride: 0,
+            row_stride,
+            col_stride,
+        };
+        let dims = kernel::Dims { batch: 1, m, k, n };
+        let bias = self.bias.as_deref().map(Vec::as_slice);
+        let c = kernel::gemm_packed(dims, a, &self.weight, bias, kernel::pool_threads())?;
+        Ok((CpuStorage::F32(c), Shape::from((m, n))))
+    }
+
+    #[cfg(not(target_arch = "x86_64"))]
+    fn cpu_fwd(&self, _: &CpuStorage, _: &Layout) -> candle_core::Result<(CpuStorage, Shape)> {
+        Err(GemmError::Unsupported {
+            reason: "the kernel is x86-64 only",
+        }
+        .into())
     }
 }
 
