@@ -4,7 +4,8 @@
 //! cargo run -p bridgevla-model --example qwen_bench -- prefix bridge-4b 3 224 20 3
 //! cargo run -p bridgevla-model --example qwen_bench -- train-step tiny 8 112 20 10
 //! ```
-//! Arguments: mode, preset, views|batch, image size, prompt tokens, iterations. Prints one JSON
+//! Arguments: mode, preset, views|batch, image size, prompt tokens, iterations; `UNPACKED=1` keeps
+//! the prefix's weights unpacked (`bench prefix --unpacked`). Prints one JSON
 //! object as its last line. Compare with `python3 tools/qwen/bench_transformers.py` on the same
 //! machine, one after the other (a 3B f32 model takes ~15 GB).
 

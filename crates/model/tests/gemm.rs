@@ -207,9 +207,32 @@ fn empty_and_zero_depth_products() {
     assert_eq!(no_rows.dims(), &[0, 4]);
 }
 
+/// Row-major `(rows, cols)` data as a kernel operand.
+#[cfg(target_arch = "x86_64")]
+fn row_major(data: &[f32], cols: usize) -> gemm::kernel::MatRef<'_> {
+    gemm::kernel::MatRef {
+        data,
+        offset: 0,
+        batch_stride: 0,
+        row_stride: cols,
+        col_stride: 1,
+    }
+}
+
+/// `Wᵀ (k × n)` of a row-major weight `W (n, k)`, as a kernel operand.
+#[cfg(target_arch = "x86_64")]
+fn transposed(data: &[f32], k: usize) -> gemm::kernel::MatRef<'_> {
+    gemm::kernel::MatRef {
+        row_stride: 1,
+        col_stride: k,
+        ..row_major(data, k)
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
 #[test]
 fn packed_weights_give_the_view_paths_products_bit_for_bit() {
-    use gemm::kernel::{Dims, MatRef, PackedB, gemm as run, gemm_packed};
+    use gemm::kernel::{Dims, PackedB, gemm as run, gemm_packed};
     if !gemm::available() {
         return;
     }
@@ -222,23 +245,8 @@ fn packed_weights_give_the_view_paths_products_bit_for_bit() {
         (226, 600, 1100),
         (300, 260, 2100),
     ] {
-        let x = values(m * k, 11);
-        let w = values(n * k, 12);
-        let bias = values(n, 13);
-        let xv = MatRef {
-            data: &x,
-            offset: 0,
-            batch_stride: 0,
-            row_stride: k,
-            col_stride: 1,
-        };
-        let wt = MatRef {
-            data: &w,
-            offset: 0,
-            batch_stride: 0,
-            row_stride: 1,
-            col_stride: k,
-        };
+        let (x, w, bias) = (values(m * k, 11), values(n * k, 12), values(n, 13));
+        let (xv, wt) = (row_major(&x, k), transposed(&w, k));
         let packed = PackedB::new(wt, k, n).unwrap();
         let dims = Dims { batch: 1, m, k, n };
         for threads in [1, 2, 3] {
@@ -261,37 +269,16 @@ fn packed_weights_give_the_view_paths_products_bit_for_bit() {
         let got = Tensor::from_vec(got, (m, n), &Device::Cpu).unwrap();
         assert!(rel_err(&got, &reference(&xt, &wtt)) <= 1e-5);
     }
-    // A packed weight refuses a product of another depth or a batch.
-    let w = values(40 * 30, 14);
-    let wt = MatRef {
-        data: &w,
-        offset: 0,
-        batch_stride: 0,
-        row_stride: 1,
-        col_stride: 30,
+    // A packed weight refuses a product of another depth.
+    let (w, x) = (values(40 * 30, 14), values(8 * 31, 15));
+    let packed = PackedB::new(transposed(&w, 30), 30, 40).unwrap();
+    let dims = Dims {
+        batch: 1,
+        m: 8,
+        k: 31,
+        n: 40,
     };
-    let packed = PackedB::new(wt, 30, 40).unwrap();
-    let x = values(8 * 31, 15);
-    let xv = MatRef {
-        data: &x,
-        offset: 0,
-        batch_stride: 0,
-        row_stride: 31,
-        col_stride: 1,
-    };
-    let err = gemm_packed(
-        Dims {
-            batch: 1,
-            m: 8,
-            k: 31,
-            n: 40,
-        },
-        xv,
-        &packed,
-        None,
-        1,
-    )
-    .unwrap_err();
+    let err = gemm_packed(dims, row_major(&x, 31), &packed, None, 1).unwrap_err();
     assert!(err.to_string().contains("(30 × 40)"), "{err}");
 }
 

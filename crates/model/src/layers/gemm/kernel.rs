@@ -502,7 +502,8 @@ unsafe fn run_part(
                     }
                 };
                 // Each micro-kernel call prefetches one line per 8 depths of the next block, so
-                // the block is in L2 by the time the calls on this one are done (for 226 rows or more).
+                // the block is in L2 by the time the calls on this one are done, given 16 or more
+                // A panels (192 rows: the LLM's prompt of three views has 226).
                 let pf_step = kc.div_ceil(8) * 16;
                 let mut pf = 0;
                 for ic in part.rows.clone().step_by(MC) {
