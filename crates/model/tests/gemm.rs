@@ -289,7 +289,9 @@ fn a_linear_layer_packed_for_inference_keeps_its_outputs_and_refuses_gradients()
     }
     let (w, b) = (tensor(&[70, 90], 21), tensor(&[70], 22));
     let x = tensor(&[2, 30, 90], 23);
-    for bias in [None, Some(b.clone())] {
+    // The weight is packed through its strides: a transposed view packs as its copy would.
+    let w_view = tensor(&[90, 70], 24).t().unwrap();
+    for (w, bias) in [(&w, None), (&w, Some(b.clone())), (&w_view, None)] {
         let plain = Linear::from_weights(w.clone(), bias.clone());
         let mut packed = plain.clone();
         assert!(packed.pack_for_inference().unwrap());

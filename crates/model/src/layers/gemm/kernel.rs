@@ -113,6 +113,25 @@ impl MatRef<'_> {
         )
     }
 
+    /// An error naming `operand` unless every element of a `(batch, rows, cols)` shape is inside
+    /// the slice.
+    fn check_bounds(
+        &self,
+        operand: &'static str,
+        batch: usize,
+        rows: usize,
+        cols: usize,
+    ) -> Result<(), GemmError> {
+        match self.last_index(batch, rows, cols) {
+            Some(index) if index >= self.data.len() => Err(GemmError::OutOfBounds {
+                operand,
+                index,
+                len: self.data.len(),
+            }),
+            _ => Ok(()),
+        }
+    }
+
     /// Element `(i, j)` of the matrix starting at `base` (a batch element's offset).
     #[inline(always)]
     fn at(&self, base: usize, i: usize, j: usize) -> f32 {
@@ -123,6 +142,17 @@ impl MatRef<'_> {
 /// Whether this CPU runs the AVX-512 kernel (checked once by the standard library, then cached).
 pub fn supported() -> bool {
     std::arch::is_x86_feature_detected!("avx512f")
+}
+
+/// [`supported`], as the error the entry points return without it.
+fn require_avx512() -> Result<(), GemmError> {
+    if supported() {
+        Ok(())
+    } else {
+        Err(GemmError::Unsupported {
+            reason: "this CPU has no AVX-512F",
+        })
+    }
 }
 
 /// One thread's share of the output: batch elements × rows × columns.
@@ -255,25 +285,10 @@ fn product(
     bias: Option<&[f32]>,
     threads: usize,
 ) -> Result<Vec<f32>, GemmError> {
-    if !supported() {
-        return Err(GemmError::Unsupported {
-            reason: "this CPU has no AVX-512F",
-        });
-    }
-    let mut views = vec![("a", a, dims.m, dims.k)];
+    require_avx512()?;
+    a.check_bounds("a", dims.batch, dims.m, dims.k)?;
     if let BSource::View(b) = b {
-        views.push(("b", b, dims.k, dims.n));
-    }
-    for (name, view, rows, cols) in views {
-        if let Some(last) = view.last_index(dims.batch, rows, cols)
-            && last >= view.data.len()
-        {
-            return Err(GemmError::OutOfBounds {
-                operand: name,
-                index: last,
-                len: view.data.len(),
-            });
-        }
+        b.check_bounds("b", dims.batch, dims.k, dims.n)?;
     }
     if let Some(bias) = bias
         && bias.len() < dims.n
@@ -594,20 +609,8 @@ pub struct PackedB {
 impl PackedB {
     /// Packs `b` (one `(k × n)` matrix, any strides), sharing the work over candle's CPU pool.
     pub fn new(b: MatRef, k: usize, n: usize) -> Result<Self, GemmError> {
-        if !supported() {
-            return Err(GemmError::Unsupported {
-                reason: "this CPU has no AVX-512F",
-            });
-        }
-        if let Some(last) = b.last_index(1, k, n)
-            && last >= b.data.len()
-        {
-            return Err(GemmError::OutOfBounds {
-                operand: "b",
-                index: last,
-                len: b.data.len(),
-            });
-        }
+        require_avx512()?;
+        b.check_bounds("b", 1, k, n)?;
         let n_pad = n.div_ceil(NR) * NR;
         let mut data = vec![0f32; n_pad * k];
         let out = OutPtr(data.as_mut_ptr());

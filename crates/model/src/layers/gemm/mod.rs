@@ -391,14 +391,29 @@ impl PackedLinear {
         out_dim: usize,
         in_dim: usize,
     ) -> candle_core::Result<Self> {
-        let w = weight.contiguous()?.flatten_all()?.to_vec1::<f32>()?;
+        // Packed straight from the tensor's storage, through its strides: no copy of W first.
+        let (storage, layout) = weight.storage_and_layout();
+        let candle_core::Storage::Cpu(CpuStorage::F32(data)) = &*storage else {
+            return Err(GemmError::DType {
+                lhs: weight.dtype(),
+                rhs: DType::F32,
+            }
+            .into());
+        };
+        let &[out_stride, in_stride] = layout.stride() else {
+            return Err(GemmError::Shape {
+                lhs: weight.dims().to_vec(),
+                rhs: vec![out_dim, in_dim],
+            }
+            .into());
+        };
         // B = Wᵀ: element (p, j) is W[j][p].
         let view = kernel::MatRef {
-            data: &w,
-            offset: 0,
+            data,
+            offset: layout.start_offset(),
             batch_stride: 0,
-            row_stride: 1,
-            col_stride: in_dim,
+            row_stride: in_stride,
+            col_stride: out_stride,
         };
         let weight = std::sync::Arc::new(kernel::PackedB::new(view, in_dim, out_dim)?);
         let bias = bias
