@@ -25,6 +25,8 @@
 //!
 //! The kernel broadcasts A and loads B as vectors, so A's micro-panel plays the part BLIS gives
 //! the broadcast operand: the small one that sits in L1 while the vector operand streams from L2.
+//! Its depth loop is inline assembly ([`depth_loop`]): the compiler would not fold the broadcasts
+//! of A into the FMAs, and the separate loads cost ~15 % of the tile's speed.
 //!
 //! Packing reads the operands through their strides, so a transposed weight (`x · Wᵀ`) or a
 //! transposed activation (`aᵀ · g` in a backward pass) is never materialised. Panels are zero
@@ -32,9 +34,9 @@
 //! masked at the edges.
 
 use std::arch::x86_64::{
-    __m512, __mmask16, _MM_HINT_T0, _MM_HINT_T1, _mm_prefetch, _mm512_add_ps, _mm512_fmadd_ps,
-    _mm512_loadu_ps, _mm512_mask_storeu_ps, _mm512_maskz_loadu_ps, _mm512_set1_ps, _mm512_setzero_ps,
-    _mm512_shuffle_f32x4, _mm512_shuffle_ps, _mm512_storeu_ps, _mm512_unpackhi_ps, _mm512_unpacklo_ps,
+    __m512, __mmask16, _MM_HINT_T0, _mm_prefetch, _mm512_add_ps, _mm512_loadu_ps, _mm512_mask_storeu_ps,
+    _mm512_maskz_loadu_ps, _mm512_setzero_ps, _mm512_shuffle_f32x4, _mm512_shuffle_ps, _mm512_storeu_ps,
+    _mm512_unpackhi_ps, _mm512_unpacklo_ps,
 };
 use std::cell::RefCell;
 use std::ops::Range;
@@ -789,6 +791,102 @@ fn lanes(count: usize) -> __mmask16 {
     }
 }
 
+/// One depth of the 12 × 32 tile in assembly: the two B vectors, then two FMAs per row whose A
+/// value is an embedded broadcast (`{1to16}`) at byte `$a + 4 · row` of the A panel. `$a` and `$b`
+/// are the depth's byte offsets into the panels.
+#[rustfmt::skip]
+macro_rules! depth {
+    ($a:literal, $b:literal) => {
+        concat!(
+            "vmovups zmm24, [{b} + ", $b, "]\n",
+            "vmovups zmm25, [{b} + ", $b, " + 64]\n",
+            row!(0, 1, $a, 0), row!(2, 3, $a, 4), row!(4, 5, $a, 8), row!(6, 7, $a, 12),
+            row!(8, 9, $a, 16), row!(10, 11, $a, 20), row!(12, 13, $a, 24), row!(14, 15, $a, 28),
+            row!(16, 17, $a, 32), row!(18, 19, $a, 36), row!(20, 21, $a, 40), row!(22, 23, $a, 44),
+        )
+    };
+}
+
+/// A row's two FMAs of [`depth!`]: accumulators `zmm$lo`, `zmm$hi` += A[row] · (zmm24, zmm25).
+#[rustfmt::skip]
+macro_rules! row {
+    ($lo:literal, $hi:literal, $a:literal, $i:literal) => {
+        concat!(
+            "vfmadd231ps zmm", $lo, ", zmm24, dword ptr [{a} + ", $a, " + ", $i, "]{{1to16}}\n",
+            "vfmadd231ps zmm", $hi, ", zmm25, dword ptr [{a} + ", $a, " + ", $i, "]{{1to16}}\n",
+        )
+    };
+}
+
+/// The micro-kernel's depth loop: rounds of 8 depths with one prefetch each, then the remaining
+/// depths one by one. It is assembly so that each A value is an embedded broadcast of its FMAs:
+/// a depth is then 26 fused micro-ops, where the compiler's separate broadcast loads made it 38.
+/// With every operand in L1 that took the tile from ~100 to ~115 GFLOP/s on one core here, and
+/// the prefix's products 5-18 % faster. The sums are the same FMAs in the same order as a loop
+/// of `_mm512_fmadd_ps`.
+///
+/// # Safety
+/// AVX-512F is present; `a` holds `kc · MR` and `b` `kc · NR` readable f32. `prefetch` is only
+/// prefetched (any address).
+#[target_feature(enable = "avx512f")]
+unsafe fn depth_loop(kc: usize, a: *const f32, b: *const f32, prefetch: *const f32) -> [[__m512; 2]; MR] {
+    const { assert!(MR == 12 && NR == 32, "depth! is written for 12 × 32 tiles") };
+    let mut acc: [[__m512; 2]; MR] = [[_mm512_setzero_ps(); 2]; MR];
+    // SAFETY: round r reads depths 8r..8r + 8 ≤ kc and the tail the depths 8·(kc / 8)..kc, inside
+    // the panels (caller); it writes only the declared registers.
+    unsafe {
+        std::arch::asm!(
+            "test {rounds}, {rounds}",
+            "jz 3f",
+            "2:",
+            "prefetcht1 [{pf}]",
+            depth!(0, 0),
+            depth!(48, 128),
+            depth!(96, 256),
+            depth!(144, 384),
+            depth!(192, 512),
+            depth!(240, 640),
+            depth!(288, 768),
+            depth!(336, 896),
+            "add {pf}, 64",
+            "add {a}, 384",
+            "add {b}, 1024",
+            "dec {rounds}",
+            "jnz 2b",
+            "3:",
+            "test {rest}, {rest}",
+            "jz 5f",
+            "4:",
+            depth!(0, 0),
+            "add {a}, 48",
+            "add {b}, 128",
+            "dec {rest}",
+            "jnz 4b",
+            "5:",
+            a = inout(reg) a => _,
+            b = inout(reg) b => _,
+            pf = inout(reg) prefetch => _,
+            rounds = inout(reg) kc / 8 => _,
+            rest = inout(reg) kc % 8 => _,
+            inout("zmm0") acc[0][0], inout("zmm1") acc[0][1],
+            inout("zmm2") acc[1][0], inout("zmm3") acc[1][1],
+            inout("zmm4") acc[2][0], inout("zmm5") acc[2][1],
+            inout("zmm6") acc[3][0], inout("zmm7") acc[3][1],
+            inout("zmm8") acc[4][0], inout("zmm9") acc[4][1],
+            inout("zmm10") acc[5][0], inout("zmm11") acc[5][1],
+            inout("zmm12") acc[6][0], inout("zmm13") acc[6][1],
+            inout("zmm14") acc[7][0], inout("zmm15") acc[7][1],
+            inout("zmm16") acc[8][0], inout("zmm17") acc[8][1],
+            inout("zmm18") acc[9][0], inout("zmm19") acc[9][1],
+            inout("zmm20") acc[10][0], inout("zmm21") acc[10][1],
+            inout("zmm22") acc[11][0], inout("zmm23") acc[11][1],
+            out("zmm24") _, out("zmm25") _,
+            options(nostack, readonly),
+        );
+    }
+    acc
+}
+
 /// `C[mr × nr] = Ã · B̃` (or `+=` when `accumulate`), then `+ bias` if given, for one MR × NR tile.
 ///
 /// # Safety
@@ -822,27 +920,8 @@ unsafe fn micro_kernel(
         _mm_prefetch::<_MM_HINT_T0>(row);
         _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(64));
     }
-    let mut acc: [[__m512; 2]; MR] = [[_mm512_setzero_ps(); 2]; MR];
-    for p in 0..kc {
-        if p % 8 == 0 {
-            // A prefetch never faults; the address is inside the caller's next block (or this B
-            // panel) anyway.
-            _mm_prefetch::<_MM_HINT_T1>(prefetch.wrapping_add(p * 2) as *const i8);
-        }
-        // SAFETY: p < kc, so both loads stay inside the panels (first invariant on a and b).
-        let (b0, b1) = unsafe {
-            (
-                _mm512_loadu_ps(b.add(p * NR)),
-                _mm512_loadu_ps(b.add(p * NR + 16)),
-            )
-        };
-        for (i, row) in acc.iter_mut().enumerate() {
-            // SAFETY: p·MR + i < kc·MR.
-            let av = _mm512_set1_ps(unsafe { *a.add(p * MR + i) });
-            row[0] = _mm512_fmadd_ps(av, b0, row[0]);
-            row[1] = _mm512_fmadd_ps(av, b1, row[1]);
-        }
-    }
+    // SAFETY: the panels hold kc depths (caller); `prefetch` is only prefetched.
+    let acc = unsafe { depth_loop(kc, a, b, prefetch) };
     let (m0, m1) = (lanes(nr), lanes(nr.saturating_sub(16)));
     for (i, row) in acc.iter().enumerate().take(mr) {
         // SAFETY: i < mr, so the row lies inside the tile; full stores only when nr = NR, masked
