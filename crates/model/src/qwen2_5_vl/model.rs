@@ -86,8 +86,9 @@ impl Qwen25Vl {
     /// left as they are. Returns how many layers were packed.
     ///
     /// The vision tower keeps its weights: its products have a row per patch (768 for three
-    /// 224×224 views), enough to hide the packing on the fly, and measured slower packed (its
-    /// blocks of 512 columns re-read A twice as often as the 1024 of the unpacked path).
+    /// 224×224 views), enough to hide the packing on the fly. Packed it measured slower with blocks
+    /// of 512 columns (A re-read twice as often as with the unpacked path's 1024), and no faster
+    /// with blocks of 1024.
     pub fn pack_for_inference(&mut self) -> candle_core::Result<usize> {
         self.text.pack_for_inference()
     }

@@ -495,14 +495,14 @@ unsafe fn run_part(
             let c_batch = t * m * n;
             // Blocks go depth first within each column block: a packed B's next block is the next
             // depth of these columns, or the first depth of the next columns.
-            let blocks = part
+            let mut blocks = part
                 .cols
                 .clone()
                 .step_by(block_cols)
-                .flat_map(|jc| (0..k).step_by(KC).map(move |pc| (jc, pc)));
-            let mut following = blocks.clone().skip(1);
-            for (jc, pc) in blocks {
-                let next_block = following.next();
+                .flat_map(|jc| (0..k).step_by(KC).map(move |pc| (jc, pc)))
+                .peekable();
+            while let Some((jc, pc)) = blocks.next() {
+                let next_block = blocks.peek().copied();
                 let nc = block_cols.min(part.cols.end - jc);
                 let kc = KC.min(k - pc);
                 let (b_block, next): (&[f32], &[f32]) = match b {
