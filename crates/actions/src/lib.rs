@@ -12,6 +12,7 @@
 //!   with the 6-DoF human baseline switch [`HumanActions`].
 //! - [`execute_eef6d`] — the inverse for execution, `W[t]·a_i`.
 //! - [`resample`] — a track at the recipe's `action_hz`.
+//! - [`ChunkErrorSums`] — open-loop error of predicted chunks against recorded ones, beside the recorded motion.
 //! - [`rng`] — counter-based randomness keyed by (seed, step, sample, repeat) for noise, τ and target draws.
 //! - [`StatsAccumulator`], [`NormStatsFile`], [`Normalizer`] — pooled, mergeable statistics and the quantile /
 //!   z-score transforms, stored as `norm_stats.json`.
@@ -29,6 +30,7 @@
 //! ```
 
 mod chunk;
+mod chunk_error;
 mod component;
 mod error;
 mod execute;
@@ -42,10 +44,11 @@ mod supervision;
 mod track;
 
 pub use chunk::{ActionChunk, eef6d_chunk, extract_chunk, gripper_chunk, is_sample, pad_mask, wrist3d_chunk};
+pub use chunk_error::{ChunkErrorReport, ChunkErrorSums};
 pub use component::{Component, ComponentSet};
 pub use error::{ActionError, Result};
 pub use execute::{execute_eef6d, wrist3d_positions};
-pub use normalize::{NormMode, NormStats, NormStatsFile, Normalizer};
+pub use normalize::{NormMode, NormStats, NormStatsFile, Normalization, Normalizer, StepStats};
 pub use pose::{ORTHONORMAL_TOLERANCE, Pose, PoseError};
 pub use resample::{Resampled, resample};
 pub use sketch::{QuantileSketch, RELATIVE_ACCURACY};

@@ -7,12 +7,20 @@
 //! - a component without statistics passes through unchanged (the switched-off step).
 //!
 //! `norm_stats.json` = `{"norm_stats": {"wrist3d": {"mean", "std", "q01", "q99"}, ...}}`, openpi's layout.
+//! Each component may also hold `"per_step"`: the same four statistics per horizon step (`k` arrays of
+//! `dim` values). The file's `"normalization"` says which set a checkpoint uses: `"pooled"` (the default,
+//! one set over every step) or `"per_step"` (step i of a chunk by step i's set; there a dimension that
+//! never varies at a step, such as the idle arm of a one-armed task, normalizes to 0 and comes back as its
+//! constant, instead of passing through in metres, where the model's error would become drift). Chunk steps are cumulative,
+//! so pooled quantiles are set by the last steps and the first, executed ones get a small share of the
+//! range; per-step statistics give every step the whole range.
 //!
 //! ```
 //! use bridgevla_actions::{Component, NormMode, NormStats, NormStatsFile, Normalizer};
 //! let mut file = NormStatsFile::default();
 //! file.insert(Component::Wrist3d, NormStats {
 //!     mean: vec![0.0; 6], std: vec![1.0; 6], q01: vec![-1.0, 0.0, 0.0, 0.0, 0.0, 0.0], q99: vec![3.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+//!     per_step: None,
 //! });
 //! let n = Normalizer::new(file, NormMode::Quantile);
 //! let mut x = vec![1.0, 5.0, 0.0, 0.0, 0.0, 0.0];
@@ -42,6 +50,35 @@ pub struct NormStats {
     pub std: Vec<f64>,
     pub q01: Vec<f64>,
     pub q99: Vec<f64>,
+    /// The same statistics for each horizon step, for `"normalization": "per_step"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub per_step: Option<StepStats>,
+}
+
+/// Per-step statistics: `k` rows of `dim` values each.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepStats {
+    pub mean: Vec<Vec<f64>>,
+    pub std: Vec<Vec<f64>>,
+    pub q01: Vec<Vec<f64>>,
+    pub q99: Vec<Vec<f64>>,
+}
+
+impl StepStats {
+    pub fn horizon(&self) -> usize {
+        self.mean.len()
+    }
+
+    /// Step i's statistics as one pooled set.
+    fn step(&self, i: usize) -> NormStats {
+        NormStats {
+            mean: self.mean[i].clone(),
+            std: self.std[i].clone(),
+            q01: self.q01[i].clone(),
+            q99: self.q99[i].clone(),
+            per_step: None,
+        }
+    }
 }
 
 impl NormStats {
@@ -67,7 +104,56 @@ impl NormStats {
         if all.clone().any(|v| !v.is_finite()) {
             return Err(ActionError::Stats(format!("{name}: non-finite statistic")));
         }
+        if let Some(steps) = &self.per_step {
+            let k = steps.horizon();
+            let rows = [steps.std.len(), steps.q01.len(), steps.q99.len()];
+            if rows.iter().any(|&r| r != k) {
+                return Err(ActionError::Stats(format!(
+                    "{name}.per_step: mean, std, q01, q99 have {k}, {}, {}, {} steps",
+                    rows[0], rows[1], rows[2]
+                )));
+            }
+            for i in 0..k {
+                let step = steps.step(i);
+                if step.dim() != d {
+                    return Err(ActionError::Stats(format!(
+                        "{name}.per_step[{i}]: {} dimensions, expected {d}",
+                        step.dim()
+                    )));
+                }
+                step.check(&format!("{name}.per_step[{i}]"))?;
+            }
+        }
         Ok(())
+    }
+}
+
+/// Which statistics normalize a chunk: one set for every step, or one set per horizon step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Normalization {
+    #[default]
+    Pooled,
+    PerStep,
+}
+
+impl Normalization {
+    fn is_pooled(&self) -> bool {
+        *self == Normalization::Pooled
+    }
+}
+
+impl std::str::FromStr for Normalization {
+    type Err = ActionError;
+
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "pooled" => Ok(Normalization::Pooled),
+            "per_step" => Ok(Normalization::PerStep),
+            _ => Err(ActionError::Stats(format!(
+                "unknown normalization `{s}` (expected `pooled` or `per_step`)"
+            ))),
+        }
     }
 }
 
@@ -76,6 +162,9 @@ impl NormStats {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct NormStatsFile {
     pub norm_stats: BTreeMap<String, NormStats>,
+    /// Which of the statistics the chunks are normalized with (written into every checkpoint).
+    #[serde(default, skip_serializing_if = "Normalization::is_pooled")]
+    pub normalization: Normalization,
 }
 
 impl NormStatsFile {
@@ -87,21 +176,34 @@ impl NormStatsFile {
         self.norm_stats.insert(c.name().to_string(), stats);
     }
 
-    /// Checks every component entry's dimension against the component.
+    /// Checks every component entry's dimension against the component, and that per-step statistics
+    /// exist for every component when the file asks for them.
     pub fn validate(&self) -> Result<()> {
         for (name, stats) in &self.norm_stats {
             stats.check(name)?;
-            if let Ok(c) = name.parse::<Component>()
-                && stats.dim() != c.dim()
-            {
-                return Err(ActionError::Stats(format!(
-                    "{name}: {} dimensions, expected {}",
-                    stats.dim(),
-                    c.dim()
-                )));
+            if let Ok(c) = name.parse::<Component>() {
+                if stats.dim() != c.dim() {
+                    return Err(ActionError::Stats(format!(
+                        "{name}: {} dimensions, expected {}",
+                        stats.dim(),
+                        c.dim()
+                    )));
+                }
+                if self.normalization == Normalization::PerStep && stats.per_step.is_none() {
+                    return Err(ActionError::Stats(format!(
+                        "{name}: \"normalization\" is \"per_step\" but there are no per-step statistics"
+                    )));
+                }
             }
         }
         Ok(())
+    }
+
+    /// The same statistics, to be used as `normalization` says (checked: per-step needs per-step sets).
+    pub fn with_normalization(mut self, normalization: Normalization) -> Result<Self> {
+        self.normalization = normalization;
+        self.validate()?;
+        Ok(self)
     }
 
     pub fn from_json(text: &str) -> Result<Self> {
@@ -163,12 +265,35 @@ pub struct Normalizer {
     mode: NormMode,
 }
 
-/// Per-dimension affine map `y = (x − offset)·scale − shift` that the three rules reduce to.
+/// Per-dimension map that the rules reduce to: affine `y = (x − offset)·scale − shift`, or a constant of
+/// the data (per-step statistics of a dimension that never varies at that step): `y = 0`, and back to the
+/// constant whatever the model says, so what never moves in the data cannot drift.
 #[derive(Clone, Copy)]
-struct Affine {
-    offset: f64,
-    scale: f64,
-    shift: f64,
+enum Map {
+    Affine { offset: f64, scale: f64, shift: f64 },
+    Constant(f64),
+}
+
+impl Map {
+    const IDENTITY: Map = Map::Affine {
+        offset: 0.0,
+        scale: 1.0,
+        shift: 0.0,
+    };
+
+    fn forward(self, x: f64) -> f64 {
+        match self {
+            Map::Affine { offset, scale, shift } => (x - offset) * scale - shift,
+            Map::Constant(_) => 0.0,
+        }
+    }
+
+    fn inverse(self, y: f64) -> f64 {
+        match self {
+            Map::Affine { offset, scale, shift } => (y + shift) / scale + offset,
+            Map::Constant(c) => c,
+        }
+    }
 }
 
 impl Normalizer {
@@ -184,17 +309,16 @@ impl Normalizer {
         self.mode
     }
 
-    /// The affine maps of a component's dimensions; `None` where the values pass through.
-    fn affine(&self, c: Component) -> Result<Option<Vec<Affine>>> {
+    /// The affine maps of a chunk of `horizon` steps, step-major (`horizon × dim`); `None` where the values
+    /// pass through.
+    fn affine(&self, c: Component, horizon: usize) -> Result<Option<Vec<Map>>> {
         if c == Component::Gripper {
-            return Ok(Some(vec![
-                Affine {
-                    offset: 0.0,
-                    scale: 2.0,
-                    shift: 1.0
-                };
-                c.dim()
-            ]));
+            let gripper = Map::Affine {
+                offset: 0.0,
+                scale: 2.0,
+                shift: 1.0,
+            };
+            return Ok(Some(vec![gripper; horizon * c.dim()]));
         }
         let Some(s) = self.stats.get(c) else {
             return Ok(None);
@@ -206,26 +330,43 @@ impl Normalizer {
                 c.dim()
             )));
         }
-        let maps = (0..c.dim())
+        match (self.stats.normalization, &s.per_step) {
+            (Normalization::Pooled, _) => Ok(Some(self.maps(s, false).repeat(horizon))),
+            (Normalization::PerStep, Some(steps)) if steps.horizon() == horizon => Ok(Some(
+                (0..horizon)
+                    .flat_map(|i| self.maps(&steps.step(i), true))
+                    .collect(),
+            )),
+            (Normalization::PerStep, steps) => Err(ActionError::ShapeMismatch {
+                op: format!("normalize {c} per step"),
+                expected: format!("per-step statistics of {horizon} steps"),
+                got: steps
+                    .as_ref()
+                    .map_or("none".into(), |s| format!("{} steps", s.horizon())),
+            }),
+        }
+    }
+
+    /// One set's per-dimension maps under this normalizer's mode. A degenerate dimension passes through
+    /// (SPEC §3) for pooled statistics, and is held at its constant for per-step ones.
+    fn maps(&self, s: &NormStats, hold_constants: bool) -> Vec<Map> {
+        (0..s.dim())
             .map(|d| match self.mode {
-                NormMode::Quantile if s.q99[d] - s.q01[d] >= EPS => Affine {
+                NormMode::Quantile if s.q99[d] - s.q01[d] >= EPS => Map::Affine {
                     offset: s.q01[d],
                     scale: 2.0 / (s.q99[d] - s.q01[d] + EPS),
                     shift: 1.0,
                 },
-                NormMode::Zscore if s.std[d] >= EPS => Affine {
+                NormMode::Zscore if s.std[d] >= EPS => Map::Affine {
                     offset: s.mean[d],
                     scale: 1.0 / (s.std[d] + EPS),
                     shift: 0.0,
                 },
-                _ => Affine {
-                    offset: 0.0,
-                    scale: 1.0,
-                    shift: 0.0,
-                },
+                NormMode::Quantile if hold_constants => Map::Constant(0.5 * (s.q01[d] + s.q99[d])),
+                NormMode::Zscore if hold_constants => Map::Constant(s.mean[d]),
+                _ => Map::IDENTITY,
             })
-            .collect();
-        Ok(Some(maps))
+            .collect()
     }
 
     fn check_len(c: Component, values: &[f64]) -> Result<()> {
@@ -239,13 +380,12 @@ impl Normalizer {
         Ok(())
     }
 
+    /// Normalizes a chunk of `values.len() / dim` steps in place.
     pub fn normalize(&self, c: Component, values: &mut [f64]) -> Result<()> {
         Self::check_len(c, values)?;
-        if let Some(maps) = self.affine(c)? {
-            for step in values.chunks_exact_mut(c.dim()) {
-                for (x, m) in step.iter_mut().zip(&maps) {
-                    *x = (*x - m.offset) * m.scale - m.shift;
-                }
+        if let Some(maps) = self.affine(c, values.len() / c.dim())? {
+            for (x, m) in values.iter_mut().zip(&maps) {
+                *x = m.forward(*x);
             }
         }
         Ok(())
@@ -253,11 +393,9 @@ impl Normalizer {
 
     pub fn unnormalize(&self, c: Component, values: &mut [f64]) -> Result<()> {
         Self::check_len(c, values)?;
-        if let Some(maps) = self.affine(c)? {
-            for step in values.chunks_exact_mut(c.dim()) {
-                for (y, m) in step.iter_mut().zip(&maps) {
-                    *y = (*y + m.shift) / m.scale + m.offset;
-                }
+        if let Some(maps) = self.affine(c, values.len() / c.dim())? {
+            for (y, m) in values.iter_mut().zip(&maps) {
+                *y = m.inverse(*y);
             }
         }
         Ok(())

@@ -27,7 +27,7 @@ use serde::{Deserialize, Serialize};
 use crate::chunk::ActionChunk;
 use crate::component::Component;
 use crate::error::{ActionError, Result};
-use crate::normalize::{NormStats, NormStatsFile};
+use crate::normalize::{NormStats, NormStatsFile, StepStats};
 use crate::sketch::QuantileSketch;
 
 /// Running statistics of one component.
@@ -92,6 +92,7 @@ impl ComponentStats {
             std: self.m2.iter().map(|m| (m / n).max(0.0).sqrt()).collect(),
             q01: q(0.01),
             q99: q(0.99),
+            per_step: None,
         }
     }
 }
@@ -100,6 +101,9 @@ impl ComponentStats {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct StatsAccumulator {
     components: BTreeMap<Component, ComponentStats>,
+    /// The same per horizon step (from [`StatsAccumulator::push_chunk`]), for per-step normalization.
+    #[serde(default)]
+    steps: BTreeMap<Component, Vec<ComponentStats>>,
 }
 
 impl StatsAccumulator {
@@ -136,9 +140,14 @@ impl StatsAccumulator {
                     got: format!("{} values and {} pad flags", values.len(), chunk.is_pad.len()),
                 });
             }
-            for (step, pad) in values.chunks_exact(dim).zip(&chunk.is_pad) {
+            for (i, (step, pad)) in values.chunks_exact(dim).zip(&chunk.is_pad).enumerate() {
                 if !pad {
                     self.push_step(c, step)?;
+                    let steps = self.steps.entry(c).or_default();
+                    if steps.len() <= i {
+                        steps.resize_with(i + 1, || ComponentStats::new(dim));
+                    }
+                    steps[i].push(step);
                 }
             }
         }
@@ -153,17 +162,40 @@ impl StatsAccumulator {
                 .or_insert_with(|| ComponentStats::new(c.dim()))
                 .merge(s);
         }
+        for (c, other_steps) in &other.steps {
+            let steps = self.steps.entry(*c).or_default();
+            if steps.len() < other_steps.len() {
+                steps.resize_with(other_steps.len(), || ComponentStats::new(c.dim()));
+            }
+            for (mine, theirs) in steps.iter_mut().zip(other_steps) {
+                mine.merge(theirs);
+            }
+        }
     }
 
     pub fn count(&self, c: Component) -> u64 {
         self.components.get(&c).map_or(0, ComponentStats::count)
     }
 
-    /// The statistics file content.
+    /// The statistics file content: pooled statistics, and per-step ones for components pushed as chunks
+    /// (a step no chunk had valid takes the pooled set).
     pub fn finish(&self) -> NormStatsFile {
         let mut file = NormStatsFile::default();
         for (c, s) in &self.components {
-            file.insert(*c, s.finish());
+            let mut stats = s.finish();
+            if let Some(steps) = self.steps.get(c) {
+                let rows: Vec<NormStats> = steps
+                    .iter()
+                    .map(|st| if st.count == 0 { s.finish() } else { st.finish() })
+                    .collect();
+                stats.per_step = Some(StepStats {
+                    mean: rows.iter().map(|r| r.mean.clone()).collect(),
+                    std: rows.iter().map(|r| r.std.clone()).collect(),
+                    q01: rows.iter().map(|r| r.q01.clone()).collect(),
+                    q99: rows.iter().map(|r| r.q99.clone()).collect(),
+                });
+            }
+            file.insert(*c, stats);
         }
         file
     }

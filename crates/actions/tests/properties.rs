@@ -86,7 +86,7 @@ proptest! {
     ) {
         let q99: Vec<f64> = q01.iter().zip(&spread).map(|(a, s)| a + s).collect();
         let mut file = NormStatsFile::default();
-        file.insert(Component::Eef6d, NormStats { mean: q01.clone(), std, q01, q99 });
+        file.insert(Component::Eef6d, NormStats { mean: q01.clone(), std, q01, q99, per_step: None });
         let n = Normalizer::new(file, if zscore { NormMode::Zscore } else { NormMode::Quantile });
         let mut y = x.clone();
         n.normalize(Component::Eef6d, &mut y).unwrap();

@@ -213,6 +213,7 @@ fn normalization_matches_numpy() {
             std: pad3(floats(&st["std"])),
             q01: pad3(floats(&st["q01"])),
             q99: pad3(floats(&st["q99"])),
+            per_step: None,
         },
     );
     let x: Vec<f64> = fx["normalize"]["x"]
