@@ -79,6 +79,21 @@ pub fn chunk_track(ep: &Episode, path: &Path, action_hz: Option<f64>) -> Result<
     }
 }
 
+/// A track at `action_hz` and the source frame of each of its steps (the nearest by timestamp, as the
+/// loader picks images); at the dataset's own rate the frames are the steps.
+pub fn track_at_rate(ep: &Episode, path: &Path, action_hz: f64) -> Result<(PoseTrack, Vec<usize>)> {
+    let track = pose_track(ep, path)?;
+    if (ep.fps - action_hz).abs() < 1e-6 {
+        let n = track.len();
+        return Ok((track, (0..n).collect()));
+    }
+    let r = resample(&track, &ep.all_timestamps(), action_hz).map_err(|source| DataError::Action {
+        path: path.into(),
+        source,
+    })?;
+    Ok((r.track, r.source_frame))
+}
+
 /// The chunk of step `t` with horizon `k`; with `action_hz`, `t` and the steps count at that rate.
 pub fn chunk_at(
     ep: &Episode,

@@ -58,6 +58,9 @@ pub struct LoaderConfig {
     pub human_actions: HumanActions,
     /// The fixed hand-to-gripper rotation per side applied to human wrists under `SixDof`.
     pub hand_to_gripper: HandToGripper,
+    /// A control for learning tests: each sample's chunk comes from another, independent draw, so views
+    /// and actions no longer belong together and nothing about them can be learned but the marginal.
+    pub shuffle_targets: bool,
 }
 
 impl LoaderConfig {
@@ -78,6 +81,7 @@ impl LoaderConfig {
             cache_episodes: 256,
             human_actions: HumanActions::Bridging,
             hand_to_gripper: HandToGripper::default(),
+            shuffle_targets: false,
         }
     }
 }
@@ -154,6 +158,43 @@ fn unit(x: u64) -> f64 {
 }
 
 impl Shared {
+    /// Opens every entry's dataset and estimates its steps at `action_hz` from metadata.
+    fn open(entries: &[DataEntry], cfg: &LoaderConfig, normalizer: Option<Normalizer>) -> Result<Self> {
+        let mut opened = Vec::new();
+        for entry in entries {
+            let source = open_entry(entry)?;
+            let mut cum = Vec::with_capacity(source.len());
+            let mut acc = 0u64;
+            for i in 0..source.len() {
+                // An unreadable size counts as empty: the episode is never drawn (and reading
+                // it would fail anyway).
+                let frames = source.episode_len_hint(i).unwrap_or(0);
+                let steps = if frames == 0 {
+                    0
+                } else {
+                    ((frames - 1) as f64 / source.fps() * cfg.action_hz).floor() as u64 + 1
+                };
+                acc += steps;
+                cum.push(acc);
+            }
+            opened.push(Entry {
+                source,
+                entry: entry.clone(),
+                cum_steps: cum,
+            });
+        }
+        let weights = entries.iter().map(|e| e.weight.max(0.0)).collect();
+        Ok(Shared {
+            entries: opened,
+            weights,
+            cfg: cfg.clone(),
+            normalizer,
+            cache: Mutex::default(),
+            bad: Mutex::default(),
+            skipped: Mutex::default(),
+        })
+    }
+
     fn episode(&self, d: usize, e: usize) -> Result<Arc<CachedEpisode>> {
         if let Some(c) = self.cache.lock().ok().and_then(|c| c.get(&(d, e)).cloned()) {
             return Ok(c);
@@ -208,8 +249,18 @@ impl Shared {
         self.bad.lock().map(|b| b.contains(&(d, e))).unwrap_or(false)
     }
 
-    /// Draws and assembles global sample `g`; retries with fresh draws past bad or padded picks.
+    /// Global sample `g` (with another draw's chunk under `shuffle_targets`).
     fn sample(&self, g: u64) -> Result<Sample> {
+        let mut s = self.draw(g)?;
+        if self.cfg.shuffle_targets {
+            // Ids past 2^63 are never drawn for real samples.
+            s.chunk = self.draw(g | 1 << 63)?.chunk;
+        }
+        Ok(s)
+    }
+
+    /// Draws and assembles global sample `g`; retries with fresh draws past bad or padded picks.
+    fn draw(&self, g: u64) -> Result<Sample> {
         for attempt in 0..64u64 {
             let r = mix(self.cfg.seed, g, attempt);
             let total: f64 = self.weights.iter().sum();
@@ -324,6 +375,47 @@ impl Shared {
     }
 }
 
+/// Samples at chosen places, in the calling thread: the loader's assembly (views, chunk, supervision) for
+/// dataset `d`, episode `e`, step `t`, for open-loop evaluation on recorded episodes.
+pub struct SampleReader {
+    shared: Shared,
+}
+
+impl SampleReader {
+    pub fn new(entries: &[DataEntry], cfg: LoaderConfig, normalizer: Option<Normalizer>) -> Result<Self> {
+        Ok(SampleReader {
+            shared: Shared::open(entries, &cfg, normalizer)?,
+        })
+    }
+
+    /// Episodes of dataset `d`.
+    pub fn episodes(&self, d: usize) -> usize {
+        self.shared.entries.get(d).map_or(0, |e| e.source.len())
+    }
+
+    /// Steps at `action_hz` of episode `e` of dataset `d` (read from the episode, not estimated).
+    pub fn steps(&self, d: usize, e: usize) -> Result<usize> {
+        self.check(d, e)?;
+        Ok(self.shared.episode(d, e)?.track.len())
+    }
+
+    /// The sample of step `t`, or `None` when every step of its chunk is padded.
+    pub fn sample_at(&self, d: usize, e: usize, t: usize) -> Result<Option<Sample>> {
+        self.check(d, e)?;
+        self.shared.assemble(0, d, e, t)
+    }
+
+    fn check(&self, d: usize, e: usize) -> Result<()> {
+        if e < self.episodes(d) {
+            return Ok(());
+        }
+        Err(DataError::Invalid {
+            what: format!("dataset {d}"),
+            message: format!("no episode {e} (it has {})", self.episodes(d)),
+        })
+    }
+}
+
 /// A running loader: worker threads fill bounded queues; [`Loader::next_batch`] takes them in order.
 pub struct Loader {
     shared: Arc<Shared>,
@@ -354,39 +446,7 @@ impl Loader {
                 ),
             });
         }
-        let mut opened = Vec::new();
-        for entry in entries {
-            let source = open_entry(entry)?;
-            let mut cum = Vec::with_capacity(source.len());
-            let mut acc = 0u64;
-            for i in 0..source.len() {
-                // An unreadable size counts as empty: the episode is never drawn (and reading
-                // it would fail anyway).
-                let frames = source.episode_len_hint(i).unwrap_or(0);
-                let steps = if frames == 0 {
-                    0
-                } else {
-                    ((frames - 1) as f64 / source.fps() * cfg.action_hz).floor() as u64 + 1
-                };
-                acc += steps;
-                cum.push(acc);
-            }
-            opened.push(Entry {
-                source,
-                entry: entry.clone(),
-                cum_steps: cum,
-            });
-        }
-        let weights = entries.iter().map(|e| e.weight.max(0.0)).collect();
-        let shared = Arc::new(Shared {
-            entries: opened,
-            weights,
-            cfg: cfg.clone(),
-            normalizer,
-            cache: Mutex::default(),
-            bad: Mutex::default(),
-            skipped: Mutex::default(),
-        });
+        let shared = Arc::new(Shared::open(entries, &cfg, normalizer)?);
         let workers_n = cfg.workers.max(1);
         let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
         let mut queues = Vec::new();

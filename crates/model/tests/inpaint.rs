@@ -30,6 +30,7 @@ fn normalizer() -> Normalizer {
             std: vec![1.0; 12],
             q01: (0..12).map(|d| -0.05 - 0.01 * d as f64).collect(),
             q99: (0..12).map(|d| 0.07 + 0.02 * d as f64).collect(),
+            per_step: None,
         },
     );
     Normalizer::new(stats, NormMode::Quantile)

@@ -241,6 +241,7 @@ fn predictions_are_unnormalized_and_asking_for_wrist3d_changes_nothing() {
         std: vec![1.0; d],
         q01: vec![-0.5; d],
         q99: vec![1.5; d],
+        per_step: None,
     };
     stats.insert(Component::Eef6d, s(12));
     let scaled = Normalizer::new(stats, NormMode::Quantile);

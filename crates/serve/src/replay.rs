@@ -24,9 +24,9 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use bridgevla_actions::{Component, ComponentSet, Pose, PoseTrack, extract_chunk, resample};
+use bridgevla_actions::{ChunkErrorReport, ChunkErrorSums, Component, ComponentSet, extract_chunk};
 use bridgevla_data::DataError;
-use bridgevla_data::chunks::{default_components, pose_track};
+use bridgevla_data::chunks::{default_components, track_at_rate};
 use bridgevla_data::episode::View;
 use bridgevla_data::image::{RgbImage, square_view};
 use bridgevla_data::source::DatasetSource;
@@ -122,22 +122,6 @@ impl Percentiles {
     }
 }
 
-/// Prediction error against the recorded chunks, over valid steps and both arms.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ActionErrorReport {
-    /// Valid (step, request) pairs compared.
-    pub steps: usize,
-    /// Mean `‖p̂ − p‖` of the relative end-effector translation, metres.
-    pub translation_m: Option<f64>,
-    /// Mean geodesic angle between predicted and recorded relative rotations, radians.
-    pub rotation_rad: Option<f64>,
-    /// The same two for the first step of each chunk only (what executes first).
-    pub first_step_translation_m: Option<f64>,
-    pub first_step_rotation_rad: Option<f64>,
-    /// Fraction of (step, arm) gripper values where the thresholded prediction matches the recording.
-    pub gripper_accuracy: Option<f64>,
-}
-
 /// The outcome of one replay; serialized as the command's JSON line.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ReplayReport {
@@ -153,21 +137,7 @@ pub struct ReplayReport {
     /// Round trip minus the server's `infer_ms`: transport, (de)serialization and queueing.
     pub overhead_ms: Option<Percentiles>,
     /// `null` when the dataset records no `eef6d` (human data).
-    pub action_error: Option<ActionErrorReport>,
-}
-
-#[derive(Default)]
-struct ErrorSums {
-    steps: usize,
-    trans: (f64, usize),
-    rot: (f64, usize),
-    first_trans: (f64, usize),
-    first_rot: (f64, usize),
-    grip: (usize, usize),
-}
-
-fn mean((sum, n): (f64, usize)) -> Option<f64> {
-    (n > 0).then(|| sum / n as f64)
+    pub action_error: Option<ChunkErrorReport>,
 }
 
 /// Replays episode `cfg.episode` of `source` against the server behind `client`.
@@ -201,19 +171,7 @@ pub fn replay(
         .map(|s| s as usize);
 
     // The track at the server's rate, and the source frame of each of its steps.
-    let track = pose_track(&ep, &path).map_err(data)?;
-    let (track, frame_of): (PoseTrack, Vec<usize>) = if (ep.fps - action_hz).abs() < 1e-6 {
-        let n = track.len();
-        (track, (0..n).collect())
-    } else {
-        let r = resample(&track, &ep.all_timestamps(), action_hz).map_err(|source| {
-            data(DataError::Action {
-                path: path.clone(),
-                source,
-            })
-        })?;
-        (r.track, r.source_frame)
-    };
+    let (track, frame_of) = track_at_rate(&ep, &path, action_hz).map_err(data)?;
     let steps: Vec<usize> = (0..track.len())
         .step_by(cfg.stride.max(1))
         .take(cfg.max_requests.unwrap_or(usize::MAX))
@@ -242,7 +200,7 @@ pub fn replay(
         }
     };
     let (mut rt, mut infer, mut overhead) = (Vec::new(), Vec::new(), Vec::new());
-    let mut sums = ErrorSums::default();
+    let mut sums = ChunkErrorSums::default();
     for (i, &t) in steps.iter().enumerate() {
         let obs = Observation {
             head: to_wire(&head[i]),
@@ -285,41 +243,19 @@ pub fn replay(
                 source,
             })
         })?;
-        for j in (0..horizon).filter(|&j| !truth.is_pad[j]) {
-            sums.steps += 1;
-            if let Some(eef) = &truth.eef6d {
-                for arm in 0..2 {
-                    let at = j * 12 + arm * 6;
-                    let pose = |v: &[f64]| Pose::from_xyz_euler([v[0], v[1], v[2]], [v[3], v[4], v[5]]);
-                    let pred: Vec<f64> = reply.eef6d[at..at + 6].iter().map(|&x| x as f64).collect();
-                    let (p, q) = (pose(&pred), pose(&eef[at..at + 6]));
-                    let dt = (p.translation() - q.translation()).norm();
-                    let dr = p.rotation().angle_to(q.rotation());
-                    sums.trans = (sums.trans.0 + dt, sums.trans.1 + 1);
-                    sums.rot = (sums.rot.0 + dr, sums.rot.1 + 1);
-                    if j == 0 {
-                        sums.first_trans = (sums.first_trans.0 + dt, sums.first_trans.1 + 1);
-                        sums.first_rot = (sums.first_rot.0 + dr, sums.first_rot.1 + 1);
-                    }
-                }
-            }
-            if let Some(g) = &truth.gripper {
-                for arm in 0..2 {
-                    let pred = reply.actions[j * 14 + 12 + arm];
-                    let want = if g[j * 2 + arm] >= 0.5 { 1.0 } else { 0.0 };
-                    sums.grip = (sums.grip.0 + usize::from(pred == want), sums.grip.1 + 1);
-                }
-            }
-        }
+        let gripper: Vec<f64> = (0..horizon)
+            .flat_map(|j| [reply.actions[j * 14 + 12], reply.actions[j * 14 + 13]])
+            .map(f64::from)
+            .collect();
+        let eef6d: Vec<f64> = reply.eef6d.iter().map(|&x| f64::from(x)).collect();
+        sums.add(&truth, &eef6d, &gripper).map_err(|source| {
+            data(DataError::Action {
+                path: path.clone(),
+                source,
+            })
+        })?;
     }
-    let action_error = (!components.is_empty()).then(|| ActionErrorReport {
-        steps: sums.steps,
-        translation_m: mean(sums.trans),
-        rotation_rad: mean(sums.rot),
-        first_step_translation_m: mean(sums.first_trans),
-        first_step_rotation_rad: mean(sums.first_rot),
-        gripper_accuracy: (sums.grip.1 > 0).then(|| sums.grip.0 as f64 / sums.grip.1 as f64),
-    });
+    let action_error = sums.report();
     Ok(ReplayReport {
         episode: e,
         instruction: ep.instruction.clone(),

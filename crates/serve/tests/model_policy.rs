@@ -28,6 +28,7 @@ fn checkpoint(tag: &str) -> PathBuf {
             std: vec![1.0; 12],
             q01: vec![-0.1; 12],
             q99: vec![0.2; 12],
+            per_step: None,
         },
     );
     bundle.save(&dir, Some(&stats.to_json())).unwrap();

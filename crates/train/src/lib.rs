@@ -31,6 +31,7 @@ pub mod metrics;
 #[cfg(feature = "nccl")]
 pub mod nccl;
 pub mod objective;
+pub mod open_loop;
 pub mod optim;
 pub mod recipe;
 pub mod trainer;

@@ -32,7 +32,7 @@
 
 use std::path::{Path, PathBuf};
 
-use bridgevla_actions::{ComponentSet, HumanActions};
+use bridgevla_actions::{ComponentSet, HumanActions, Normalization};
 use bridgevla_data::recipe::DataEntry;
 use bridgevla_model::policy::SuffixAttention;
 use serde::{Deserialize, Serialize};
@@ -283,6 +283,10 @@ pub struct TrainRecipe {
     /// `norm_stats.json` for the whole chain; default: the init checkpoint's, else computed from `data`.
     #[serde(default)]
     pub norm_stats: Option<PathBuf>,
+    /// `pooled` or `per_step` statistics (SPEC §3); absent: whatever the statistics file says (a chain
+    /// keeps its first stage's choice).
+    #[serde(default)]
+    pub normalization: Option<Normalization>,
     #[serde(default)]
     pub optim: OptimRecipe,
     #[serde(default)]
@@ -307,6 +311,10 @@ pub struct TrainRecipe {
     /// Loss weight of a VL sample (an action sample weighs 1).
     #[serde(default = "one")]
     pub vl_weight: f64,
+    /// A control, not a method: pair every sample's views with another sample's actions (the learning
+    /// test's broken variant, which must not fit).
+    #[serde(default)]
+    pub shuffle_targets: bool,
 }
 
 fn toml_err(path: &Path, e: impl std::fmt::Display) -> TrainError {

@@ -215,7 +215,15 @@ impl Trainer {
                     (bundle, stats, None)
                 }
             };
-        NormStatsFile::from_json(&norm_stats)?;
+        let norm_stats = match recipe.normalization {
+            Some(n) => NormStatsFile::from_json(&norm_stats)?
+                .with_normalization(n)?
+                .to_json(),
+            None => {
+                NormStatsFile::from_json(&norm_stats)?;
+                norm_stats
+            }
+        };
         Self::check_policy(&recipe, &bundle.policy)?;
 
         let params = params_of(&bundle)?;
@@ -385,6 +393,7 @@ impl Trainer {
         lc.workers = self.recipe.workers;
         lc.stage_components = self.recipe.supervise;
         lc.human_actions = self.recipe.human_actions;
+        lc.shuffle_targets = self.recipe.shuffle_targets;
         let norm = Normalizer::new(NormStatsFile::from_json(&self.norm_stats)?, NormMode::Quantile);
         // Loader batch `s·accum + m` is micro-batch m of optimizer step s: the global ids of a step are the
         // same contiguous range for any split into ranks and micro-batches.
