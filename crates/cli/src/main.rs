@@ -4,6 +4,7 @@
 mod args;
 mod checkpoint_policy;
 mod commands;
+mod status;
 
 use std::process::ExitCode;
 

@@ -10,6 +10,7 @@ use bridgevla_train::trainer::{RunSummary, Trainer};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::args::TrainArgs;
+use crate::status::StatusLine;
 
 /// The bar every training run shows: step, per-component losses, samples/s and ETA.
 pub fn train_bar(name: &str) -> ProgressBar {
@@ -33,6 +34,7 @@ pub fn train_recipe(recipe: TrainRecipe, resume: bool) -> anyhow::Result<RunSumm
     } else {
         ProgressBar::hidden()
     };
+    let _status = (world.rank == 0).then(|| StatusLine::start(&bar, &name));
     let summary = trainer.run(&bar).with_context(|| format!("training {name}"))?;
     for s in trainer.skipped_episodes() {
         eprintln!(

@@ -1,0 +1,106 @@
+//! Plain status lines for long work whose output is not a terminal (a log file, CI): the progress bars
+//! draw nothing there, so every 30 s (`BRIDGEVLA_STATUS_SECS` to change it) one line goes to stderr with
+//! the phase, position, the bar's message (loss, rate) and the time left.
+
+use std::io::IsTerminal;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use indicatif::ProgressBar;
+
+/// Prints `bar`'s state periodically while alive; does nothing on a terminal.
+pub struct StatusLine {
+    stop: Arc<AtomicBool>,
+    handle: Option<JoinHandle<()>>,
+}
+
+fn period() -> Duration {
+    let secs = std::env::var("BRIDGEVLA_STATUS_SECS")
+        .ok()
+        .and_then(|s| s.parse::<f64>().ok())
+        .filter(|s| *s > 0.0)
+        .unwrap_or(30.0);
+    Duration::from_secs_f64(secs)
+}
+
+fn clock(d: Duration) -> String {
+    let s = d.as_secs();
+    format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+}
+
+/// One status line: `[status] PHASE: POS/LEN MSG (ELAPSED elapsed, ETA left)`.
+pub fn line(phase: &str, bar: &ProgressBar, elapsed: Duration) -> String {
+    let mut s = format!("[status] {phase}:");
+    match bar.length() {
+        Some(len) if len > 0 => s.push_str(&format!(" step {}/{len}", bar.position())),
+        _ => {}
+    }
+    let msg = bar.message();
+    if !msg.is_empty() {
+        s.push_str(&format!(" {msg}"));
+    }
+    s.push_str(&format!(" ({} elapsed", clock(elapsed)));
+    if bar.length().is_some_and(|l| l > 0 && bar.position() > 0) {
+        s.push_str(&format!(", {} left", clock(bar.eta())));
+    }
+    s.push(')');
+    s
+}
+
+impl StatusLine {
+    pub fn start(bar: &ProgressBar, phase: impl Into<String>) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        if std::io::stderr().is_terminal() {
+            return StatusLine { stop, handle: None };
+        }
+        let (bar, phase, flag, every) = (bar.clone(), phase.into(), stop.clone(), period());
+        let handle = std::thread::Builder::new()
+            .name("bridgevla-status".into())
+            .spawn(move || {
+                let started = Instant::now();
+                let mut next = every;
+                while !flag.load(Ordering::Relaxed) {
+                    std::thread::sleep(Duration::from_millis(100).min(every));
+                    if started.elapsed() >= next {
+                        eprintln!("{}", line(&phase, &bar, started.elapsed()));
+                        next += every;
+                    }
+                }
+            })
+            .ok();
+        StatusLine { stop, handle }
+    }
+}
+
+impl Drop for StatusLine {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_line_names_the_phase_position_message_and_time_left() {
+        let bar = ProgressBar::hidden();
+        bar.set_length(300);
+        bar.set_position(120);
+        bar.set_message("loss 0.1234");
+        let l = line("stage2_cotrain", &bar, Duration::from_secs(3725));
+        assert!(
+            l.starts_with("[status] stage2_cotrain: step 120/300 loss 0.1234 (1:02:05 elapsed"),
+            "{l}"
+        );
+        assert!(l.contains(" left)"), "{l}");
+        let spinner = ProgressBar::hidden();
+        let l = line("collect", &spinner, Duration::from_secs(5));
+        assert_eq!(l, "[status] collect: (0:00:05 elapsed)");
+    }
+}
