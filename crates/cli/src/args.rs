@@ -53,6 +53,8 @@ pub enum Command {
     /// Benchmarks with random weights on this machine; each prints one JSON object as its last line.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// Open-loop action error of a checkpoint on recorded robot episodes, beside the recorded motion.
+    OpenLoop(OpenLoopArgs),
 }
 
 #[derive(Debug, Args)]
@@ -412,6 +414,26 @@ pub struct BenchTrainStepArgs {
     pub precision: Precision,
     #[arg(long, default_value_t = 5)]
     pub iters: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct OpenLoopArgs {
+    /// A checkpoint folder, or a training run folder (its newest checkpoint).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// A robot dataset (LeRobot folder) whose episodes are compared.
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Episodes to compare (comma-separated; default: all).
+    #[arg(long, value_delimiter = ',')]
+    pub episodes: Option<Vec<usize>>,
+    /// Every S-th step of each episode.
+    #[arg(long, default_value_t = 4)]
+    pub stride: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
     #[arg(long)]
     pub json: bool,
 }

@@ -10,6 +10,7 @@ mod client;
 mod convert;
 mod dataset;
 mod init;
+mod open_loop;
 mod pipeline;
 mod quickstart;
 mod serve;
@@ -34,5 +35,6 @@ pub fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Client(a) => client::run(a),
         Command::Eval(a) => sim::eval_cmd(a),
         Command::Bench(c) => bench::run(c),
+        Command::OpenLoop(a) => open_loop::run(a),
     }
 }

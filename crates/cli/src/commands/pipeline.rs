@@ -25,9 +25,10 @@ use serde_json::json;
 use super::alignment::AlignmentProbe;
 use super::train::train_recipe;
 use crate::checkpoint_policy::CheckpointPolicy;
+use crate::status::StatusLine;
 
 /// The committed simulation recipes, written into the output folder.
-const RECIPES: [(&str, &str); 10] = [
+const RECIPES: [(&str, &str); 11] = [
     (
         "stage1_human.toml",
         include_str!("../../../../recipes/sim/stage1_human.toml"),
@@ -63,6 +64,10 @@ const RECIPES: [(&str, &str); 10] = [
     (
         "upper_bound.toml",
         include_str!("../../../../recipes/sim/upper_bound.toml"),
+    ),
+    (
+        "bc_upper_bound.toml",
+        include_str!("../../../../recipes/sim/bc_upper_bound.toml"),
     ),
     ("chain.toml", include_str!("../../../../recipes/sim/chain.toml")),
 ];
@@ -162,12 +167,27 @@ pub const PICK_PLACE_ONLY: Run = Run {
     chain: "VLM → II (robot pick-and-place data only)",
 };
 
-fn bar(template: &str) -> ProgressBar {
+/// A phase's spinner, and its plain status line off a terminal.
+struct Phase {
+    bar: ProgressBar,
+    _status: StatusLine,
+}
+
+impl Phase {
+    fn finish_and_clear(&self) {
+        self.bar.finish_and_clear();
+    }
+}
+
+fn bar(phase: &str, template: &str) -> Phase {
     let b = ProgressBar::new_spinner().with_style(
         ProgressStyle::with_template(template).unwrap_or_else(|_| ProgressStyle::default_spinner()),
     );
     b.enable_steady_tick(std::time::Duration::from_millis(200));
-    b
+    Phase {
+        _status: StatusLine::start(&b, phase),
+        bar: b,
+    }
 }
 
 /// Marks a phase's output complete; a phase without its marker is redone from scratch.
@@ -298,10 +318,13 @@ impl Plan {
                 if path.exists() {
                     std::fs::remove_dir_all(&path).with_context(|| format!("clearing {}", path.display()))?;
                 }
-                let b = bar(&format!(
-                    "{{spinner}} collecting {name}: {episodes} episodes × {} tasks ({{elapsed}})",
-                    tasks.len()
-                ));
+                let b = bar(
+                    &format!("collect {name}"),
+                    &format!(
+                        "{{spinner}} collecting {name}: {episodes} episodes × {} tasks ({{elapsed}})",
+                        tasks.len()
+                    ),
+                );
                 let summary = collect(&CollectConfig {
                     embodiment,
                     tasks,
@@ -324,7 +347,10 @@ impl Plan {
         let marker = done_marker(&vl);
         if s.vl_episodes > 0 && !marker.exists() {
             timer.time("collect vl".into(), || {
-                let b = bar("{spinner} vision-language data from the scenes ({elapsed})");
+                let b = bar(
+                    "collect vl",
+                    "{spinner} vision-language data from the scenes ({elapsed})",
+                );
                 let samples = bridgevla_sim::vl::generate(
                     &with_pick_place,
                     s.vl_episodes,
@@ -351,6 +377,7 @@ impl Plan {
             ProgressStyle::with_template("statistics [{bar:30}] {pos}/{len} episodes")
                 .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
+        let _status = StatusLine::start(&b, "statistics");
         let report = pooled_stats(&refs, 15.0, self.horizon(), &b)?;
         if let Some(parent) = path.parent() {
             std::fs::create_dir_all(parent)?;
@@ -425,12 +452,15 @@ impl Plan {
             seed: self.scale.seed,
             ..EvalConfig::default()
         };
-        let b = bar(&format!(
-            "{{spinner}} evaluating {} closed-loop: {} tasks × {} trials ({{elapsed}})",
-            run.name,
-            cfg.tasks.len(),
-            cfg.trials
-        ));
+        let b = bar(
+            &format!("evaluate {}", run.name),
+            &format!(
+                "{{spinner}} evaluating {} closed-loop: {} tasks × {} trials ({{elapsed}})",
+                run.name,
+                cfg.tasks.len(),
+                cfg.trials
+            ),
+        );
         let mut policy = CheckpointPolicy::load(&Self::run_dir(out, run.name), run.name)?;
         let report = evaluate(&cfg, &mut policy).with_context(|| format!("evaluating {}", run.name))?;
         b.finish_and_clear();
@@ -453,9 +483,10 @@ impl Plan {
             };
             let policy = CheckpointPolicy::load(&Self::run_dir(out, name), name)?;
             let mut probe = AlignmentProbe::new(policy, &dir);
-            let b = bar(&format!(
-                "{{spinner}} projecting {name}'s wrist3d and eef6d ({{elapsed}})"
-            ));
+            let b = bar(
+                &format!("alignment {name}"),
+                &format!("{{spinner}} projecting {name}'s wrist3d and eef6d ({{elapsed}})"),
+            );
             evaluate(&cfg, &mut probe).with_context(|| format!("alignment of {name}"))?;
             b.finish_and_clear();
             std::fs::write(&cached, json!({ "mean_px": probe.mean_distance() }).to_string())?;

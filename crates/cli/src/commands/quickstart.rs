@@ -192,6 +192,13 @@ pub fn study(a: StudyArgs) -> anyhow::Result<ExitCode> {
                 "Upper bound (robot data as human)",
                 "VLM → I → II, robot demos with the human objective",
             ),
+            run(
+                "bc_upper_bound",
+                "bc_upper_bound.toml",
+                1,
+                "Behaviour cloning upper bound",
+                "VLM → BC on robot demos of the tasks (eef6d + gripper)",
+            ),
         ],
         comparisons: vec![
             main_results(),
@@ -210,6 +217,10 @@ pub fn study(a: StudyArgs) -> anyhow::Result<ExitCode> {
             Comparison {
                 title: "Table 6: the upper bound (robot demos trained as human data)",
                 rows: vec![STAGE2.name, "upper_bound"],
+            },
+            Comparison {
+                title: "Learning ladder: behaviour cloning on robot demos of the tasks (what any policy here could reach)",
+                rows: vec!["bc_upper_bound", STAGE2.name],
             },
         ],
         alignment: vec![STAGE2.name, STAGE3.name, "no_binding"],
