@@ -13,7 +13,9 @@
 //! - [`embodiment`] — the human embodiment: hand rotations, estimator noise, a moving head.
 //! - [`collect`] — expert episodes into the data layer's episodes / LeRobot datasets.
 //! - [`policy`] and [`eval`] — the closed-loop `Policy` trait, chunked execution with replanning, results
-//!   per task and group as JSON and Markdown.
+//!   per task and group as JSON and Markdown, each success rate with its 95 % Wilson interval
+//!   ([`interval`]); every trial on its own held-out layout ([`tasks::LayoutMode::Heldout`]) or on the
+//!   paper's two fixed scenes.
 //! - [`vl`] — vision-language question–answer pairs from scene state.
 //! - [`bench`] — the expert success sweep and collection throughput (examples `sweep`, `bench`).
 //!
@@ -34,6 +36,7 @@ pub mod embodiment;
 pub mod error;
 pub mod eval;
 pub mod geom;
+pub mod interval;
 pub mod ik;
 pub mod media;
 pub mod physics;
