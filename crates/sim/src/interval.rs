@@ -65,7 +65,10 @@ mod tests {
     fn matches_statsmodels_and_scipy() {
         for (k, n, lo, hi) in REFERENCE {
             let [a, b] = wilson_ci95(k, n).unwrap();
-            assert!((a - lo).abs() < 1e-9 && (b - hi).abs() < 1e-9, "{k}/{n}: [{a}, {b}] vs [{lo}, {hi}]");
+            assert!(
+                (a - lo).abs() < 1e-9 && (b - hi).abs() < 1e-9,
+                "{k}/{n}: [{a}, {b}] vs [{lo}, {hi}]"
+            );
         }
     }
 
@@ -80,7 +83,10 @@ mod tests {
             (1, 29, 0.0061, 0.1718),
         ] {
             let [a, b] = wilson_ci95(k, n).unwrap();
-            assert!((a - lo).abs() < 5e-5 && (b - hi).abs() < 5e-5, "{k}/{n}: [{a}, {b}]");
+            assert!(
+                (a - lo).abs() < 5e-5 && (b - hi).abs() < 5e-5,
+                "{k}/{n}: [{a}, {b}]"
+            );
         }
     }
 
