@@ -17,19 +17,52 @@ use bridgevla_actions::rng::CounterRng;
 #[derive(Debug, Clone)]
 pub struct SimRng(CounterRng);
 
+/// [`SimRng::new`]'s whitening: a seed's state is `seed ^ SEED_XOR`.
+pub(crate) const SEED_XOR: u64 = 0x5DEE_CE66_D1CE_4E5B;
+
+/// SplitMix64's per-draw state increment (the actions crate's generator adds it before every output), also
+/// [`SimRng::fork`]'s salt multiplier.
+pub(crate) const GOLDEN: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// GOLDEN⁻¹ mod 2⁶⁴ (GOLDEN is odd), by Newton's iteration `x ← x(2 − Gx)`: x = G is right to 3 bits
+/// (G² ≡ 1 mod 8), and each step doubles that, so five steps give all 64.
+const GOLDEN_INV: u64 = {
+    let mut x = GOLDEN;
+    let mut i = 0;
+    while i < 5 {
+        x = x.wrapping_mul(2u64.wrapping_sub(GOLDEN.wrapping_mul(x)));
+        i += 1;
+    }
+    x
+};
+
 impl SimRng {
     pub fn new(seed: u64) -> Self {
-        Self(CounterRng::from_state(seed ^ 0x5DEE_CE66_D1CE_4E5B))
+        Self(CounterRng::from_state(seed ^ SEED_XOR))
     }
 
     /// An independent stream for a sub-purpose (layout, noise, policy), so adding draws to one purpose
     /// never shifts the others.
     pub fn fork(&self, salt: u64) -> Self {
-        let mut r = Self(CounterRng::from_state(
-            self.0.state() ^ salt.wrapping_mul(0x9E37_79B9_7F4A_7C15),
-        ));
+        Self::from_fork_state(self.fork_state(salt))
+    }
+
+    /// The raw state `fork(salt)` starts from, before the draw it discards: its stream then visits
+    /// `fork_state + i·GOLDEN`, i ≥ 1, one state per draw.
+    pub(crate) fn fork_state(&self, salt: u64) -> u64 {
+        self.0.state() ^ salt.wrapping_mul(GOLDEN)
+    }
+
+    /// The stream `fork` makes from a raw start state (one draw discarded, as `fork` does).
+    pub(crate) fn from_fork_state(state: u64) -> Self {
+        let mut r = Self(CounterRng::from_state(state));
         r.next_u64();
         r
+    }
+
+    /// Draws taken since the stream was at raw state `start` (each draw adds GOLDEN to the state).
+    pub(crate) fn draws_since(&self, start: u64) -> u64 {
+        self.0.state().wrapping_sub(start).wrapping_mul(GOLDEN_INV)
     }
 
     pub fn next_u64(&mut self) -> u64 {
@@ -58,5 +91,28 @@ impl SimRng {
 
     pub fn coin(&mut self, p: f64) -> bool {
         self.unit() < p
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_draw_advances_the_state_by_golden_and_draws_since_counts_them() {
+        assert_eq!(GOLDEN.wrapping_mul(GOLDEN_INV), 1);
+        let start = 0x1234_5678_9ABC_DEF0;
+        let mut r = SimRng(CounterRng::from_state(start));
+        for _ in 0..37 {
+            r.unit();
+        }
+        assert_eq!(r.0.state(), start.wrapping_add(37u64.wrapping_mul(GOLDEN)));
+        assert_eq!(r.draws_since(start), 37);
+        let f = SimRng::new(9).fork(4);
+        assert_eq!(
+            f.draws_since(SimRng::new(9).fork_state(4)),
+            1,
+            "fork discards one draw"
+        );
     }
 }

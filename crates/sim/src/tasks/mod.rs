@@ -18,6 +18,7 @@
 
 mod articulated;
 mod catalog;
+mod heldout;
 mod pick_place;
 mod plan;
 mod tabletop;
@@ -204,22 +205,39 @@ impl std::fmt::Display for TaskKind {
     }
 }
 
-/// Which layout to build: collection draws a fresh layout and head pose per seed; evaluation uses one of
-/// two fixed scenes per task (with distractors, the head static at its nominal pose), as in the paper.
+/// Which layout to build. Collection draws a fresh layout and head pose per seed (`Train`); evaluation
+/// draws one per trial from the same distribution on a stream disjoint from every training seed's
+/// (`Heldout`, see `heldout.rs`), or uses one of the paper's two fixed scenes per task (`Eval`: two
+/// distractors, the head static at its nominal pose).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum LayoutMode {
-    Train { seed: u64 },
-    Eval { scene: u8 },
+    Train {
+        seed: u64,
+    },
+    /// The paper protocol's fixed scene 0 or 1.
+    Eval {
+        scene: u8,
+    },
+    /// Trial `trial` of the held-out evaluation layouts drawn with layout seed `seed`.
+    Heldout {
+        seed: u64,
+        trial: u64,
+    },
 }
 
 impl LayoutMode {
-    fn rng(self, task: TaskKind) -> SimRng {
-        match self {
-            LayoutMode::Train { seed } => SimRng::new(seed).fork(task as u64 + 1),
+    /// The layout's generator and the raw state it started from (to count its draws).
+    fn rng(self, task: TaskKind) -> (SimRng, u64) {
+        let start = match self {
+            LayoutMode::Train { seed } => SimRng::new(seed).fork_state(heldout::train_salt(task)),
             // Evaluation scenes come from seeds no collection run uses by default (collection seeds are
             // small integers), so they are held out like the paper's.
-            LayoutMode::Eval { scene } => SimRng::new(0xE7A1_0000 + scene as u64).fork(task as u64 + 101),
-        }
+            LayoutMode::Eval { scene } => {
+                SimRng::new(0xE7A1_0000 + scene as u64).fork_state(task as u64 + 101)
+            }
+            LayoutMode::Heldout { seed, trial } => heldout::start_state(seed, trial, task),
+        };
+        (SimRng::from_fork_state(start), start)
     }
 }
 
@@ -243,9 +261,11 @@ pub struct Setup {
 
 impl Setup {
     pub fn new(task: TaskKind, embodiment: Embodiment, mode: LayoutMode) -> Setup {
-        let mut rng = mode.rng(task);
+        let (mut rng, start) = mode.rng(task);
         let mut layout = Layout::empty(embodiment);
-        if let LayoutMode::Train { .. } = mode {
+        // Held-out layouts come from the training distribution: only their generator differs.
+        let varied = matches!(mode, LayoutMode::Train { .. } | LayoutMode::Heldout { .. });
+        if varied {
             // The paper varies the robot's height and position during collection.
             let off = [
                 rng.uniform(-0.05, 0.05),
@@ -275,11 +295,14 @@ impl Setup {
             | UnplugCharger => tabletop::setup(&mut setup, &mut rng, &mut placer),
             PickPlace => pick_place::setup(&mut setup, &mut rng, &mut placer),
         }
-        let n = match mode {
-            LayoutMode::Train { .. } => rng.below(3),
-            LayoutMode::Eval { .. } => 2,
-        };
+        let n = if varied { rng.below(3) } else { 2 };
         catalog::add_distractors(&mut setup, &mut rng, &mut placer, n);
+        // The held-out stream's disjointness from training is proven for layouts of at most this many draws.
+        debug_assert!(
+            rng.draws_since(start) <= heldout::MAX_DRAWS,
+            "{task} layout took {} draws",
+            rng.draws_since(start)
+        );
         setup
     }
 
