@@ -1,12 +1,18 @@
-//! Closed-loop evaluation (`bridgevla eval`): per task, two fixed scenes with distractors (head static),
-//! trials split evenly over them (the paper: 2 scenes × 4 = 8 trials); the policy is queried for a chunk,
-//! the first `execute_steps` of it run (`W[t]·a_i`, grippers thresholded at 0.5), then it replans, until
-//! success or the task's frame limit. A trial's progress is the highest score reached, its success a
-//! score of 1.
+//! Closed-loop evaluation (`bridgevla eval`): per task, `trials` trials, each on its own layout. By
+//! default ([`Protocol::Random`]) trial i of a task gets the held-out layout of `(layout_seed, task, i)`:
+//! the training distribution (object poses, head offset, 0..=2 distractors) drawn on a stream disjoint
+//! from every training seed's ([`LayoutMode::Heldout`]), so trials are independent draws and the success
+//! rate estimates held-out performance. [`Protocol::Paper`] is the paper's: two fixed scenes per task with
+//! two distractors and the head static, alternated (2 scenes × 4 = 8 trials).
 //!
-//! Results per task and per group (microwave, drawer, mug/cup, other; pick-and-place apart) as
-//! [`EvalReport`]: JSON (`results.json` rows of SPEC §8 via [`EvalReport::evaluations`]) and a Markdown
-//! table in the paper's layout.
+//! The policy is queried for a chunk, the first `execute_steps` of it run (`W[t]·a_i`, grippers
+//! thresholded at 0.5), then it replans, until success or the task's frame limit. A trial's progress is
+//! the highest score reached, its success a score of 1.
+//!
+//! Results per task and per group (microwave, drawer, mug/cup, other; pick-and-place apart) and overall
+//! as [`EvalReport`], each success rate with its 95 % Wilson interval ([`wilson_ci95`]): JSON
+//! (`results.json` rows of SPEC §8 via [`EvalReport::evaluations`]) and a Markdown table in the paper's
+//! layout that states the trials per task, the protocol and the layout seed.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -16,6 +22,7 @@ use serde::Serialize;
 
 use crate::error::{Result, SimError};
 use crate::geom::mujoco_to_opencv;
+use crate::interval::wilson_ci95;
 use crate::media::{montage, write_png};
 use crate::physics::Sim;
 use crate::policy::{EpisodeContext, Observation, Policy};
@@ -23,11 +30,47 @@ use crate::render::{Renderer, Rgb};
 use crate::scene::Embodiment;
 use crate::tasks::{Group, LayoutMode, Setup, TaskKind};
 
+/// Where a trial's layout comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Protocol {
+    /// Every trial its own held-out layout, from `(layout_seed, task, trial index)`.
+    #[default]
+    Random,
+    /// The paper's two fixed scenes per task, alternated (`layout_seed` plays no part).
+    Paper,
+}
+
+impl Protocol {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Protocol::Random => "random",
+            Protocol::Paper => "paper",
+        }
+    }
+
+    /// The layout of trial `trial` (of any task) under this protocol.
+    pub fn layout(self, layout_seed: u64, trial: usize) -> LayoutMode {
+        match self {
+            Protocol::Random => LayoutMode::Heldout {
+                seed: layout_seed,
+                trial: trial as u64,
+            },
+            Protocol::Paper => LayoutMode::Eval {
+                scene: (trial % 2) as u8,
+            },
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct EvalConfig {
     pub tasks: Vec<TaskKind>,
-    /// Trials per task, alternating between the two scenes.
+    /// Trials per task (under the paper protocol, alternating between its two scenes).
     pub trials: usize,
+    /// Picks the held-out layouts ([`Protocol::Random`]): the same seed gives the same layouts.
+    pub layout_seed: u64,
+    pub protocol: Protocol,
     /// Steps of each chunk executed before replanning (clamped to the chunk's k).
     pub execute_steps: usize,
     /// View size for policies that need images.
@@ -36,6 +79,7 @@ pub struct EvalConfig {
     pub strips: Option<PathBuf>,
     /// Where to write one MP4 of the head view per trial (every frame, 15 fps), if anywhere.
     pub videos: Option<PathBuf>,
+    /// Seeds the policy's own randomness per trial (not the layouts).
     pub seed: u64,
 }
 
@@ -44,6 +88,8 @@ impl Default for EvalConfig {
         Self {
             tasks: TaskKind::PAPER.to_vec(),
             trials: 8,
+            layout_seed: 0,
+            protocol: Protocol::Random,
             execute_steps: 8,
             image_size: crate::collect::SIM_S_SIZE,
             strips: None,
@@ -56,7 +102,11 @@ impl Default for EvalConfig {
 #[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct TrialResult {
     pub task: String,
-    pub scene: u8,
+    /// The paper scene (0 or 1) under [`Protocol::Paper`]; none for held-out layouts.
+    pub scene: Option<u8>,
+    /// The layout seed: with `task` and `trial` it rebuilds a held-out layout
+    /// (`Protocol::Random.layout(layout_seed, trial)`).
+    pub layout_seed: u64,
     pub trial: usize,
     pub success: bool,
     pub progress: f64,
@@ -68,6 +118,8 @@ pub struct Summary {
     pub name: String,
     pub group: String,
     pub success: f64,
+    /// The 95 % Wilson score interval of `success`.
+    pub success_ci95: [f64; 2],
     pub progress: f64,
     pub trials: usize,
 }
@@ -75,33 +127,42 @@ pub struct Summary {
 #[derive(Debug, Clone, Serialize, serde::Deserialize)]
 pub struct EvalReport {
     pub policy: String,
+    pub protocol: Protocol,
+    pub layout_seed: u64,
+    pub trials_per_task: usize,
     pub tasks: Vec<Summary>,
     pub groups: Vec<Summary>,
     pub overall: Summary,
     pub trials: Vec<TrialResult>,
 }
 
-fn summarize(name: &str, group: &str, rows: &[&TrialResult]) -> Summary {
+fn summarize(name: &str, group: &str, rows: &[&TrialResult]) -> Result<Summary> {
     let n = rows.len().max(1) as f64;
-    Summary {
+    let successes = rows.iter().filter(|r| r.success).count();
+    Ok(Summary {
         name: name.to_string(),
         group: group.to_string(),
-        success: rows.iter().filter(|r| r.success).count() as f64 / n,
+        success: successes as f64 / n,
+        success_ci95: wilson_ci95(successes, rows.len())?,
         progress: rows.iter().map(|r| r.progress).sum::<f64>() / n,
         trials: rows.len(),
-    }
+    })
 }
 
 /// Runs one trial; returns its result and, when `strip` is set, head frames for a strip.
 fn trial(
     task: TaskKind,
-    scene: u8,
     index: usize,
     cfg: &EvalConfig,
     policy: &mut dyn Policy,
     renderer: &mut Option<Renderer>,
 ) -> Result<(TrialResult, Vec<Rgb>)> {
-    let setup = Setup::new(task, Embodiment::Robot, LayoutMode::Eval { scene });
+    let mode = cfg.protocol.layout(cfg.layout_seed, index);
+    let scene = match mode {
+        LayoutMode::Eval { scene } => Some(scene),
+        _ => None,
+    };
+    let setup = Setup::new(task, Embodiment::Robot, mode);
     let want_images = policy.needs_images() || cfg.strips.is_some() || cfg.videos.is_some();
     let size = if want_images { cfg.image_size } else { 1 };
     let mut sim = Sim::with_offscreen(&setup.layout, size, size)?;
@@ -169,6 +230,7 @@ fn trial(
     let result = TrialResult {
         task: task.name().to_string(),
         scene,
+        layout_seed: cfg.layout_seed,
         trial: index,
         success,
         progress: if success { 1.0 } else { progress },
@@ -204,8 +266,7 @@ pub fn evaluate(cfg: &EvalConfig, policy: &mut dyn Policy) -> Result<EvalReport>
     }
     for &task in &cfg.tasks {
         for i in 0..cfg.trials {
-            let scene = (i % 2) as u8;
-            let (r, strip) = trial(task, scene, i, cfg, policy, &mut renderer)?;
+            let (r, strip) = trial(task, i, cfg, policy, &mut renderer)?;
             if let Some(dir) = &cfg.strips
                 && !strip.is_empty()
             {
@@ -217,33 +278,37 @@ pub fn evaluate(cfg: &EvalConfig, policy: &mut dyn Policy) -> Result<EvalReport>
             trials.push(r);
         }
     }
-    Ok(report(policy.name(), &cfg.tasks, trials))
+    report(policy.name(), cfg, trials)
 }
 
-fn report(policy: String, tasks: &[TaskKind], trials: Vec<TrialResult>) -> EvalReport {
+fn report(policy: String, cfg: &EvalConfig, trials: Vec<TrialResult>) -> Result<EvalReport> {
     let mut task_rows = Vec::new();
     let mut by_group: BTreeMap<Group, Vec<&TrialResult>> = BTreeMap::new();
-    for &t in tasks {
+    for &t in &cfg.tasks {
         let rows: Vec<&TrialResult> = trials.iter().filter(|r| r.task == t.name()).collect();
-        task_rows.push(summarize(t.name(), t.group().as_str(), &rows));
+        task_rows.push(summarize(t.name(), t.group().as_str(), &rows)?);
         by_group.entry(t.group()).or_default().extend(rows);
     }
     let groups = by_group
         .iter()
         .map(|(g, rows)| summarize(g.as_str(), g.as_str(), rows))
-        .collect();
+        .collect::<Result<_>>()?;
     let all: Vec<&TrialResult> = trials.iter().collect();
-    EvalReport {
+    Ok(EvalReport {
         policy,
+        protocol: cfg.protocol,
+        layout_seed: cfg.layout_seed,
+        trials_per_task: cfg.trials,
         tasks: task_rows,
         groups,
-        overall: summarize("overall", "all", &all),
+        overall: summarize("overall", "all", &all)?,
         trials,
-    }
+    })
 }
 
 impl EvalReport {
-    /// Rows of `results.json` (SPEC §8): one per task, then one per group (task = group name).
+    /// Rows of `results.json` (SPEC §8): one per task, then one per group (task = group name), each
+    /// with its layout seed, protocol and 95 % interval.
     pub fn evaluations(&self, name: &str, stage: &str) -> Vec<serde_json::Value> {
         self.tasks
             .iter()
@@ -251,10 +316,24 @@ impl EvalReport {
             .map(|s| {
                 serde_json::json!({
                     "name": name, "stage": stage, "task": s.name, "group": s.group,
-                    "success": s.success, "progress": s.progress, "trials": s.trials,
+                    "success": s.success, "success_ci95": s.success_ci95, "progress": s.progress,
+                    "trials": s.trials, "layout_seed": self.layout_seed, "protocol": self.protocol,
                 })
             })
             .collect()
+    }
+
+    /// What the trials ran on, for the table's caption.
+    fn layouts_caption(&self) -> String {
+        match self.protocol {
+            Protocol::Random => format!(
+                "held-out random layouts (protocol `random`, layout seed {})",
+                self.layout_seed
+            ),
+            Protocol::Paper => {
+                "the paper's two fixed scenes per task, alternated (protocol `paper`)".to_string()
+            }
+        }
     }
 
     /// Writes `results.json` (`{"evaluations": [...]}` as SPEC §8, plus this report under `"report"`) and
@@ -277,35 +356,49 @@ impl EvalReport {
         serde_json::to_value(self).unwrap_or(serde_json::Value::Null)
     }
 
-    /// The paper's per-task table: tasks grouped, success rate and average progress in percent, group
-    /// averages below each group, the overall average last.
+    /// The paper's per-task table: tasks grouped, success rate with its 95 % Wilson interval and average
+    /// progress in percent, group averages below each group, the overall average last; a caption states
+    /// the trials per task, the protocol and the layout seed.
     pub fn to_markdown(&self) -> String {
+        let ci = |s: &Summary| {
+            format!(
+                "{:.1}–{:.1}%",
+                100.0 * s.success_ci95[0],
+                100.0 * s.success_ci95[1]
+            )
+        };
         let mut s = format!(
-            "### {}\n\n| group | task | success | progress | trials |\n|---|---|---:|---:|---:|\n",
-            self.policy
+            "### {}\n\n{} trials per task on {}; success with its 95 % Wilson score interval.\n\n\
+             | group | task | success | 95% CI | progress | trials |\n|---|---|---:|---:|---:|---:|\n",
+            self.policy,
+            self.trials_per_task,
+            self.layouts_caption()
         );
         for g in &self.groups {
             for t in self.tasks.iter().filter(|t| t.group == g.group) {
                 s += &format!(
-                    "| {} | {} | {:.1}% | {:.1}% | {} |\n",
+                    "| {} | {} | {:.1}% | {} | {:.1}% | {} |\n",
                     t.group,
                     t.name,
                     100.0 * t.success,
+                    ci(t),
                     100.0 * t.progress,
                     t.trials
                 );
             }
             s += &format!(
-                "| **{}** | *average* | **{:.1}%** | **{:.1}%** | {} |\n",
+                "| **{}** | *average* | **{:.1}%** | {} | **{:.1}%** | {} |\n",
                 g.name,
                 100.0 * g.success,
+                ci(g),
                 100.0 * g.progress,
                 g.trials
             );
         }
         s += &format!(
-            "| **all** | *average* | **{:.1}%** | **{:.1}%** | {} |\n",
+            "| **all** | *average* | **{:.1}%** | {} | **{:.1}%** | {} |\n",
             100.0 * self.overall.success,
+            ci(&self.overall),
             100.0 * self.overall.progress,
             self.overall.trials
         );

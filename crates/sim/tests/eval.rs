@@ -1,11 +1,13 @@
 //! Closed-loop evaluation, end to end without rendering: the scripted expert wrapped as a policy
 //! (answering relative `eef6d` chunks of its own plan, executed as `W[t]·a_i` with replanning) solves the
-//! evaluation scenes, a policy that never moves solves none, and the report has the paper's layout.
+//! paper's scenes and held-out layouts, a policy that never moves solves none, and the report has the
+//! paper's layout with 95 % intervals, its protocol and its layout seed.
 
 use bridgevla_sim::error::Result;
-use bridgevla_sim::eval::{EvalConfig, evaluate};
+use bridgevla_sim::eval::{EvalConfig, Protocol, evaluate};
 use bridgevla_sim::policy::{ActionChunk, EpisodeContext, ExpertPolicy, Observation, Policy};
-use bridgevla_sim::tasks::TaskKind;
+use bridgevla_sim::scene::Embodiment;
+use bridgevla_sim::tasks::{LayoutMode, Setup, TaskKind};
 
 struct Still;
 
@@ -41,30 +43,106 @@ fn config() -> EvalConfig {
 }
 
 #[test]
-fn the_expert_policy_solves_the_evaluation_scenes_closed_loop() {
-    let report = evaluate(&config(), &mut ExpertPolicy::new(16)).unwrap();
+fn the_expert_policy_solves_the_paper_scenes_closed_loop() {
+    let cfg = EvalConfig {
+        protocol: Protocol::Paper,
+        ..config()
+    };
+    let report = evaluate(&cfg, &mut ExpertPolicy::new(16)).unwrap();
     for t in &report.trials {
         assert!(
             t.success,
-            "{} scene {} failed (progress {})",
+            "{} scene {:?} failed (progress {})",
             t.task, t.scene, t.progress
         );
     }
     assert_eq!(
         report.trials.iter().map(|t| t.scene).collect::<Vec<_>>(),
-        vec![0, 1, 0, 1, 0, 1]
+        [0, 1, 0, 1, 0, 1].map(Some)
     );
     assert_eq!(report.overall.success, 1.0);
     let md = report.to_markdown();
+    // 2 of 2: the Wilson interval is [0.342, 1] (k = n = 2, z = 1.96).
     assert!(
-        md.contains("| drawer | open_drawer | 100.0% | 100.0% | 2 |"),
+        md.contains("| drawer | open_drawer | 100.0% | 34.2–100.0% | 100.0% | 2 |"),
         "{md}"
     );
     assert!(md.contains("| **microwave** | *average* |"), "{md}");
+    assert!(
+        md.contains("2 trials per task on the paper's two fixed scenes"),
+        "{md}"
+    );
     let rows = report.evaluations("expert", "none");
     assert_eq!(rows.len(), 3 + 3, "one row per task and per group");
     assert_eq!(rows[0]["task"], "open_drawer");
     assert_eq!(rows[0]["trials"], 2);
+    assert_eq!(rows[0]["protocol"], "paper");
+}
+
+#[test]
+fn every_trial_gets_its_own_held_out_layout_by_default() {
+    let cfg = EvalConfig {
+        layout_seed: 5,
+        ..config()
+    };
+    assert_eq!(cfg.protocol, Protocol::Random);
+    let report = evaluate(&cfg, &mut ExpertPolicy::new(16)).unwrap();
+    for t in &report.trials {
+        assert!(
+            t.success,
+            "{} trial {} failed (progress {})",
+            t.task, t.trial, t.progress
+        );
+        assert_eq!((t.scene, t.layout_seed), (None, 5));
+    }
+    // Trial i of a task is the held-out layout (5, task, i): rebuilt from what the trial records.
+    let t = &report.trials[1];
+    assert_eq!(
+        Protocol::Random.layout(t.layout_seed, t.trial),
+        LayoutMode::Heldout { seed: 5, trial: 1 }
+    );
+    let [a, b] = [0, 1].map(|i| {
+        Setup::new(
+            TaskKind::OpenDrawer,
+            Embodiment::Robot,
+            Protocol::Random.layout(5, i),
+        )
+        .layout
+    });
+    assert_ne!(a, b, "two trials, two layouts");
+    assert_eq!(report.trials_per_task, 2);
+    assert_eq!((report.protocol, report.layout_seed), (Protocol::Random, 5));
+    // 6 of 6: statsmodels' Wilson interval is [0.6096657121, 1].
+    let [lo, hi] = report.overall.success_ci95;
+    assert!((lo - 0.6096657121).abs() < 1e-9 && hi == 1.0, "[{lo}, {hi}]");
+    let md = report.to_markdown();
+    assert!(
+        md.contains("2 trials per task on held-out random layouts (protocol `random`, layout seed 5)"),
+        "{md}"
+    );
+    let rows = report.evaluations("expert", "none");
+    for row in &rows {
+        assert_eq!(row["layout_seed"], 5);
+        assert_eq!(row["protocol"], "random");
+        let ci = row["success_ci95"].as_array().unwrap();
+        assert_eq!(ci.len(), 2);
+        assert!(ci[0].as_f64().unwrap() <= row["success"].as_f64().unwrap());
+    }
+    let json = report.to_json();
+    assert_eq!(json["trials"][0]["layout_seed"], 5);
+    assert!(json["trials"][0]["scene"].is_null());
+}
+
+#[test]
+fn the_paper_protocol_alternates_its_two_scenes_whatever_the_layout_seed() {
+    for seed in [0, 9] {
+        assert_eq!(
+            (0..4)
+                .map(|i| Protocol::Paper.layout(seed, i))
+                .collect::<Vec<_>>(),
+            [0, 1, 0, 1].map(|scene| LayoutMode::Eval { scene })
+        );
+    }
 }
 
 #[test]
@@ -106,8 +184,6 @@ fn a_chunk_of_the_wrong_shape_is_a_typed_error() {
 fn vision_language_pairs_follow_scene_state() {
     use bridgevla_sim::physics::Sim;
     use bridgevla_sim::rng::SimRng;
-    use bridgevla_sim::scene::Embodiment;
-    use bridgevla_sim::tasks::{LayoutMode, Setup};
     use bridgevla_sim::vl::questions;
     let setup = Setup::new(
         TaskKind::OpenMicrowave,
