@@ -309,9 +309,16 @@ pub struct EvalArgs {
     /// Task names (comma-separated), `paper` for the paper's 15 tasks, or `all`; default: the 15.
     #[arg(long, value_delimiter = ',')]
     pub tasks: Vec<String>,
-    /// Trials per task (alternating between the two evaluation layouts).
+    /// Trials per task, each on its own layout (under `--protocol paper`, alternating its two scenes).
     #[arg(long, default_value_t = 8)]
     pub trials: usize,
+    /// Picks the held-out evaluation layouts, disjoint from every training layout: trial i of a task gets
+    /// the layout of (seed, task, i), so the same seed gives the same layouts.
+    #[arg(long, default_value_t = 0)]
+    pub layout_seed: u64,
+    /// Where the layouts come from.
+    #[arg(long, value_enum, default_value_t = EvalProtocol::Random)]
+    pub protocol: EvalProtocol,
     /// Steps of each chunk executed before replanning.
     #[arg(long, default_value_t = 8)]
     pub execute_steps: usize,
@@ -324,8 +331,20 @@ pub struct EvalArgs {
     /// Also write an MP4 of the head view per trial into OUT/videos.
     #[arg(long)]
     pub videos: bool,
+    /// Seeds the policy's own randomness (flow-matching noise), not the layouts.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Print the report as one JSON object as the last line (after the Markdown table).
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EvalProtocol {
+    /// Every trial its own held-out layout, drawn with `--layout-seed`.
+    Random,
+    /// The paper's two fixed scenes per task (head static, two distractors), alternated.
+    Paper,
 }
 
 #[derive(Debug, Subcommand)]
@@ -414,4 +433,47 @@ pub struct BenchTrainStepArgs {
     pub iters: usize,
     #[arg(long)]
     pub json: bool,
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::{Cli, Command, EvalProtocol};
+
+    fn eval(args: &[&str]) -> super::EvalArgs {
+        let cli = Cli::try_parse_from(["bridgevla", "eval", "--checkpoint", "expert"].iter().chain(args))
+            .unwrap_or_else(|e| panic!("{args:?}: {e}"));
+        match cli.command {
+            Command::Eval(a) => a,
+            other => panic!("parsed as {other:?}"),
+        }
+    }
+
+    #[test]
+    fn eval_layout_flags_parse() {
+        let a = eval(&[]);
+        assert_eq!(
+            (a.layout_seed, a.protocol, a.json),
+            (0, EvalProtocol::Random, false)
+        );
+        let a = eval(&[
+            "--layout-seed",
+            "17",
+            "--protocol",
+            "paper",
+            "--json",
+            "--trials",
+            "20",
+        ]);
+        assert_eq!(
+            (a.layout_seed, a.protocol, a.json, a.trials),
+            (17, EvalProtocol::Paper, true, 20)
+        );
+        assert_eq!(eval(&["--protocol", "random"]).protocol, EvalProtocol::Random);
+        let bad = Cli::try_parse_from(["bridgevla", "eval", "--checkpoint", "x", "--protocol", "fixed"]);
+        assert!(bad.is_err());
+        let bad = Cli::try_parse_from(["bridgevla", "eval", "--checkpoint", "x", "--layout-seed", "-1"]);
+        assert!(bad.is_err());
+    }
 }

@@ -81,7 +81,18 @@ fn stable_flags_are_documented() {
             &["bench", "serve", "--help"],
             &["--preset", "--requests", "--clients", "--python", "--json"],
         ),
-        (&["eval", "--help"], &["--checkpoint", "--tasks", "--trials"]),
+        (
+            &["eval", "--help"],
+            &[
+                "--checkpoint",
+                "--tasks",
+                "--trials",
+                "--layout-seed",
+                "--protocol",
+                "paper",
+                "--json",
+            ],
+        ),
         (
             &["bench", "prefix", "--help"],
             &[
@@ -127,4 +138,48 @@ fn bad_arguments_fail_with_a_message() {
     ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("octopus"));
+}
+
+/// `eval --json`'s last line is the report; `--layout-seed` and `--protocol` reach it.
+#[test]
+fn eval_with_the_experts_reports_its_layouts_as_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().to_str().unwrap();
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            "--checkpoint",
+            "expert",
+            "--tasks",
+            "open_drawer",
+            "--trials",
+            "2",
+            "--out",
+            out_dir,
+            "--json",
+        ];
+        args.extend(extra);
+        let out = bridgevla(&args);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let text = String::from_utf8_lossy(&out.stdout).into_owned();
+        let last = text.lines().last().unwrap_or_default().to_string();
+        serde_json::from_str::<serde_json::Value>(&last).unwrap_or_else(|e| panic!("{e}: {text}"))
+    };
+    let random = run(&["--layout-seed", "3"]);
+    assert_eq!(random["protocol"], "random");
+    assert_eq!(random["layout_seed"], 3);
+    assert_eq!(random["trials_per_task"], 2);
+    assert!(random["trials"][0]["scene"].is_null());
+    assert_eq!(
+        random["tasks"][0]["success_ci95"].as_array().map(Vec::len),
+        Some(2)
+    );
+    let paper = run(&["--protocol", "paper"]);
+    assert_eq!(paper["protocol"], "paper");
+    assert_eq!(paper["trials"][0]["scene"], 0);
+    assert_eq!(paper["trials"][1]["scene"], 1);
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("results.json")).unwrap()).unwrap();
+    assert_eq!(results["evaluations"][0]["layout_seed"], 0);
+    assert_eq!(results["evaluations"][0]["protocol"], "paper");
 }

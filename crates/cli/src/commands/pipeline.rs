@@ -423,6 +423,7 @@ impl Plan {
             image_size: self.image_size(),
             strips: (run.name == STAGE3.name).then(|| dir.join("strips")),
             seed: self.scale.seed,
+            layout_seed: self.scale.seed,
             ..EvalConfig::default()
         };
         let b = bar(&format!(

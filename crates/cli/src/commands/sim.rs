@@ -5,12 +5,12 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE, collect};
-use bridgevla_sim::eval::{EvalConfig, evaluate};
+use bridgevla_sim::eval::{EvalConfig, Protocol, evaluate};
 use bridgevla_sim::policy::{ExpertPolicy, Policy};
 use bridgevla_sim::scene::Embodiment as SimEmbodiment;
 use bridgevla_sim::tasks::TaskKind;
 
-use crate::args::{CollectArgs, Embodiment, EvalArgs, SimCommand};
+use crate::args::{CollectArgs, Embodiment, EvalArgs, EvalProtocol, SimCommand};
 use crate::checkpoint_policy::CheckpointPolicy;
 
 pub fn run(cmd: SimCommand) -> anyhow::Result<ExitCode> {
@@ -48,6 +48,11 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let cfg = EvalConfig {
         tasks,
         trials: a.trials,
+        layout_seed: a.layout_seed,
+        protocol: match a.protocol {
+            EvalProtocol::Random => Protocol::Random,
+            EvalProtocol::Paper => Protocol::Paper,
+        },
         execute_steps: a.execute_steps,
         strips: a.strips.then(|| a.out.join("strips")),
         videos: a.videos.then(|| a.out.join("videos")),
@@ -68,5 +73,8 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
         .write(&a.out, &name, &name)
         .with_context(|| format!("writing {}", a.out.display()))?;
     println!("{}", report.to_markdown());
+    if a.json {
+        println!("{}", serde_json::to_string(&report.to_json())?);
+    }
     Ok(ExitCode::SUCCESS)
 }
