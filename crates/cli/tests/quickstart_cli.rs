@@ -31,7 +31,17 @@ fn quickstart_runs_end_to_end_and_resumes() {
         ["pick_place_only", "stage2_cotrain", "stage3_fewshot"]
     );
     for e in evals {
-        for key in ["name", "stage", "task", "group", "success", "progress", "trials"] {
+        for key in [
+            "name",
+            "stage",
+            "task",
+            "group",
+            "success",
+            "progress",
+            "trials",
+            "layout_seed",
+            "success_ci95",
+        ] {
             assert!(e.get(key).is_some(), "{e} lacks {key}");
         }
         for key in ["success", "progress"] {
