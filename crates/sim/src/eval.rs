@@ -327,12 +327,14 @@ impl EvalReport {
     fn layouts_caption(&self) -> String {
         match self.protocol {
             Protocol::Random => format!(
-                "held-out random layouts (protocol `random`, layout seed {})",
+                "held-out random layouts (protocol `{}`, layout seed {})",
+                self.protocol.as_str(),
                 self.layout_seed
             ),
-            Protocol::Paper => {
-                "the paper's two fixed scenes per task, alternated (protocol `paper`)".to_string()
-            }
+            Protocol::Paper => format!(
+                "the paper's two fixed scenes per task, alternated (protocol `{}`)",
+                self.protocol.as_str()
+            ),
         }
     }
 
