@@ -15,6 +15,7 @@ use bridgevla_data::recipe::DataEntry;
 use bridgevla_data::stats::pooled_stats;
 use bridgevla_model::policy::PolicyConfig;
 use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE, collect};
+use bridgevla_sim::interval::wilson_ci95;
 use bridgevla_sim::eval::{EvalConfig, EvalReport, evaluate};
 use bridgevla_sim::scene::Embodiment;
 use bridgevla_sim::tasks::TaskKind;
@@ -450,6 +451,7 @@ impl Plan {
             image_size: self.image_size(),
             strips: (run.name == STAGE3.name).then(|| dir.join("strips")),
             seed: self.scale.seed,
+            layout_seed: self.scale.seed,
             ..EvalConfig::default()
         };
         let b = bar(
@@ -511,8 +513,8 @@ impl Plan {
         let s = &self.scale;
         let mut md = format!("# {}\n\n", self.title);
         md += &format!(
-            "Scale `{}`: preset `{}`, evaluation tasks {}, {} trials per task (alternating the two evaluation \
-             layouts with distractors), seed {}. Data: {} human_wild and {} human_lab episodes per task, {} robot \
+            "Scale `{}`: preset `{}`, evaluation tasks {}, {} trials per task (each its own held-out \
+             layout: objects, head pose and distractors drawn from the evaluation stream, layout seed = seed), seed {}. Data: {} human_wild and {} human_lab episodes per task, {} robot \
              pick-and-place episodes, {} few-shot robot demos per task{}. Training: batch {} (+{} VL), kv_repeat {}, \
              steps I/II/III = {}/{}/{}.\n\n",
             s.name,
@@ -699,16 +701,11 @@ fn pooled(rep: &EvalReport, tasks: &[TaskKind]) -> (f64, usize, f64) {
     (succ, n, prog)
 }
 
-/// The 95 % Wilson score interval of a proportion `p` over `n` trials.
-pub fn wilson(p: f64, n: usize) -> (f64, f64) {
-    if n == 0 {
-        return (0.0, 1.0);
-    }
-    let (n, z) = (n as f64, 1.96f64);
-    let denom = 1.0 + z * z / n;
-    let centre = (p + z * z / (2.0 * n)) / denom;
-    let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denom;
-    ((centre - half).max(0.0), (centre + half).min(1.0))
+/// The 95 % Wilson interval of a pooled success rate `p` over `n` trials (the simulator's
+/// [`wilson_ci95`] of the success count).
+fn wilson(p: f64, n: usize) -> (f64, f64) {
+    let k = (p * n as f64).round() as usize;
+    wilson_ci95(k.min(n), n).map_or((0.0, 1.0), |[lo, hi]| (lo, hi))
 }
 
 #[cfg(test)]

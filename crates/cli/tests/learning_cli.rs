@@ -1,0 +1,115 @@
+//! The learning test (not timed): a `tiny` policy trained from its initialisation for a few hundred steps
+//! on two robot demonstrations must bring its open-loop action error on them (`bridgevla open-loop`, mean
+//! translation error over every step and both arms) down to at most 1/FACTOR of the initialisation's;
+//! the same run with shuffled targets (views paired with other samples' actions) must not.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::Value;
+
+/// Calibrated on an AMD EPYC (Zen 3) and kept well inside both sides: the fitted run reached 3.4×, the
+/// shuffled control 1.6× (see the closing note of issue 18).
+const FACTOR: f64 = 2.5;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_bridgevla"))
+}
+
+fn ok(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn recipe(dir: &Path, name: &str, data: &Path, init: &Path, shuffle: bool) -> PathBuf {
+    let path = dir.join(format!("{name}.toml"));
+    let text = format!(
+        r#"name = "{name}"
+preset = "tiny"
+out = {out:?}
+seed = 0
+steps = 300
+batch_size = 8
+kv_repeat = 2
+supervise = ["eef6d", "gripper"]
+normalization = "per_step"
+shuffle_targets = {shuffle}
+log_every = 50
+binding = {{ predict = 1.0, include = 0.0, substitute = 0.0 }}
+[init]
+checkpoint = {init:?}
+[optim]
+lr = 1e-3
+warmup_steps = 20
+end_lr = 1e-4
+[checkpoint]
+every = 300
+[[data]]
+path = {data:?}
+"#,
+        out = dir.join(name).display().to_string(),
+        init = init.display().to_string(),
+        data = data.display().to_string(),
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn open_loop(checkpoint: &Path, data: &Path) -> f64 {
+    let out = ok(bin()
+        .args(["open-loop", "--stride", "2", "--json", "--checkpoint"])
+        .arg(checkpoint)
+        .arg("--dataset")
+        .arg(data));
+    let v: Value = serde_json::from_str(out.lines().last().unwrap()).unwrap();
+    v["translation_m"].as_f64().unwrap()
+}
+
+#[test]
+fn a_tiny_policy_fits_its_demonstrations_and_a_shuffled_control_does_not() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let data = dir.join("robot");
+    ok(bin()
+        .args([
+            "sim",
+            "collect",
+            "--embodiment",
+            "robot",
+            "--tasks",
+            "open_drawer",
+            "--episodes",
+            "2",
+        ])
+        .arg("--out")
+        .arg(&data));
+    let init = dir.join("init");
+    ok(bin().args(["init", "--preset", "tiny", "--out"]).arg(&init));
+
+    let fit = recipe(dir, "fit", &data, &init, false);
+    let shuffled = recipe(dir, "shuffled", &data, &init, true);
+    ok(bin().arg("train").arg("--config").arg(&fit));
+    ok(bin().arg("train").arg("--config").arg(&shuffled));
+
+    // The initialisation unnormalizes with the run's statistics, as the trained policy does.
+    std::fs::copy(dir.join("fit/norm_stats.json"), init.join("norm_stats.json")).unwrap();
+    let e0 = open_loop(&init, &data);
+    let e_fit = open_loop(&dir.join("fit"), &data);
+    let e_shuffled = open_loop(&dir.join("shuffled"), &data);
+    eprintln!(
+        "open-loop translation error: init {:.2} cm, fitted {:.2} cm ({:.1}×), shuffled {:.2} cm ({:.1}×)",
+        100.0 * e0,
+        100.0 * e_fit,
+        e0 / e_fit,
+        100.0 * e_shuffled,
+        e0 / e_shuffled
+    );
+    assert!(e_fit * FACTOR <= e0, "fitted {e_fit} vs init {e0}");
+    assert!(e_shuffled * FACTOR > e0, "shuffled {e_shuffled} vs init {e0}");
+    assert!(e_fit < e_shuffled, "fitted {e_fit} vs shuffled {e_shuffled}");
+}
