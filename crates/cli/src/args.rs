@@ -347,6 +347,8 @@ pub enum EvalProtocol {
     Random,
     /// The paper's two fixed scenes per task (head static, two distractors), alternated.
     Paper,
+    /// Trial i on training layout `--layout-seed` + i (`sim collect --seed`'s episode i): not held out.
+    Train,
 }
 
 #[derive(Debug, Subcommand)]

@@ -39,6 +39,10 @@ pub enum Protocol {
     Random,
     /// The paper's two fixed scenes per task, alternated (`layout_seed` plays no part).
     Paper,
+    /// Trial i replays training layout `layout_seed + i`, the one `sim collect --seed layout_seed` drew for
+    /// its episode i (when no expert attempt failed): not held out, the check that a policy executes what
+    /// it was trained on (the learning ladder's memorise rung).
+    Train,
 }
 
 impl Protocol {
@@ -46,6 +50,7 @@ impl Protocol {
         match self {
             Protocol::Random => "random",
             Protocol::Paper => "paper",
+            Protocol::Train => "train",
         }
     }
 
@@ -58,6 +63,9 @@ impl Protocol {
             },
             Protocol::Paper => LayoutMode::Eval {
                 scene: (trial % 2) as u8,
+            },
+            Protocol::Train => LayoutMode::Train {
+                seed: layout_seed + trial as u64,
             },
         }
     }
@@ -333,6 +341,11 @@ impl EvalReport {
             ),
             Protocol::Paper => format!(
                 "the paper's two fixed scenes per task, alternated (protocol `{}`)",
+                self.protocol.as_str()
+            ),
+            Protocol::Train => format!(
+                "training layouts {}.. (protocol `{}`: not held out)",
+                self.layout_seed,
                 self.protocol.as_str()
             ),
         }

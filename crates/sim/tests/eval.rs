@@ -146,6 +146,23 @@ fn the_paper_protocol_alternates_its_two_scenes_whatever_the_layout_seed() {
 }
 
 #[test]
+fn the_train_protocol_replays_the_layouts_collection_draws() {
+    // `sim collect --seed S` draws episode i from training seed S + i (when no attempt failed).
+    assert_eq!(
+        (0..3).map(|i| Protocol::Train.layout(7, i)).collect::<Vec<_>>(),
+        [7, 8, 9].map(|seed| LayoutMode::Train { seed })
+    );
+    let mut cfg = config();
+    cfg.protocol = Protocol::Train;
+    cfg.layout_seed = 3;
+    cfg.tasks = vec![TaskKind::OpenDrawer];
+    cfg.trials = 2;
+    let report = evaluate(&cfg, &mut ExpertPolicy::new(16)).unwrap();
+    assert_eq!(report.overall.success, 1.0);
+    assert_eq!(report.protocol, Protocol::Train);
+}
+
+#[test]
 fn a_policy_that_never_moves_scores_nothing() {
     let report = evaluate(&config(), &mut Still).unwrap();
     assert_eq!(report.overall.success, 0.0);

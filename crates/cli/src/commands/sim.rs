@@ -52,6 +52,7 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
         protocol: match a.protocol {
             EvalProtocol::Random => Protocol::Random,
             EvalProtocol::Paper => Protocol::Paper,
+            EvalProtocol::Train => Protocol::Train,
         },
         execute_steps: a.execute_steps,
         strips: a.strips.then(|| a.out.join("strips")),
