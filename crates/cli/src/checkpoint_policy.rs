@@ -36,6 +36,16 @@ impl CheckpointPolicy {
         })
     }
 
+    /// The open-loop error of this checkpoint's chunks on the recorded episodes of `entry`.
+    pub fn open_loop(
+        &self,
+        entry: &bridgevla_data::recipe::DataEntry,
+        cfg: &bridgevla_train::open_loop::OpenLoopConfig,
+    ) -> anyhow::Result<bridgevla_actions::ChunkErrorReport> {
+        bridgevla_train::open_loop::open_loop_error(&self.policy, &self.normalizer, entry, cfg)
+            .with_context(|| format!("open-loop error of {} on {}", self.name, entry.path.display()))
+    }
+
     fn square(&self, img: &Rgb) -> Vec<u8> {
         square_view(
             img.width as usize,

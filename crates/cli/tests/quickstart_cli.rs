@@ -127,7 +127,14 @@ fn study_trains_every_comparison_and_projects_the_alignment() {
         assert!(names.contains(run), "{run} was not evaluated: {names:?}");
     }
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
-    for t in ["Table 3", "Table 4", "Table 5", "Table 6", "Learning ladder", "Alignment"] {
+    for t in [
+        "Table 3",
+        "Table 4",
+        "Table 5",
+        "Table 6",
+        "Learning ladder",
+        "Alignment",
+    ] {
         assert!(report.contains(t), "report lacks {t}");
     }
     // The 6-DoF ablation really trained human data on eef6d, not wrist3d.
@@ -135,7 +142,10 @@ fn study_trains_every_comparison_and_projects_the_alignment() {
     assert!(recipe.contains("human_actions = \"6dof\""), "{recipe}");
     // The behaviour-cloning upper bound supervises what executes, with no binding draw of wrist3d.
     let recipe = std::fs::read_to_string(out.join("runs/sim/bc_upper_bound/recipe.toml")).unwrap();
-    assert!(recipe.contains("supervise = [\"eef6d\", \"gripper\"]"), "{recipe}");
+    assert!(
+        recipe.contains("supervise = [\"eef6d\", \"gripper\"]"),
+        "{recipe}"
+    );
     assert!(recipe.contains("normalization = \"per_step\""), "{recipe}");
     assert!(out.join("alignment/stage2_cotrain/alignment_00.png").exists());
 }

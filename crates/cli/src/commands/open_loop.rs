@@ -3,29 +3,21 @@
 
 use std::process::ExitCode;
 
-use anyhow::Context;
-use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
 use bridgevla_data::recipe::DataEntry;
-use bridgevla_model::policy::inference_policy;
-use bridgevla_train::open_loop::{OpenLoopConfig, open_loop_error};
-use bridgevla_train::trainer::resolve_checkpoint;
+use bridgevla_train::open_loop::OpenLoopConfig;
 
 use crate::args::OpenLoopArgs;
+use crate::checkpoint_policy::CheckpointPolicy;
 
 pub fn run(a: OpenLoopArgs) -> anyhow::Result<ExitCode> {
-    let dir = resolve_checkpoint(&a.checkpoint)?;
-    let device = bridgevla_model::default_device().context("opening the compute device")?;
-    let policy = inference_policy(&dir, &device).with_context(|| format!("loading {}", dir.display()))?;
-    let stats = NormStatsFile::load_from_dir(&dir).context("loading norm_stats.json")?;
-    let normalizer = Normalizer::new(stats, NormMode::Quantile);
+    let policy = CheckpointPolicy::load(&a.checkpoint, "checkpoint")?;
     let cfg = OpenLoopConfig {
         episodes: a.episodes,
         stride: a.stride,
         seed: a.seed,
         ..OpenLoopConfig::default()
     };
-    let report = open_loop_error(&policy, &normalizer, &DataEntry::new(&a.dataset), &cfg)
-        .with_context(|| format!("open-loop error of {} on {}", dir.display(), a.dataset.display()))?;
+    let report = policy.open_loop(&DataEntry::new(&a.dataset), &cfg)?;
     if a.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {

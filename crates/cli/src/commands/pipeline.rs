@@ -15,10 +15,11 @@ use bridgevla_data::recipe::DataEntry;
 use bridgevla_data::stats::pooled_stats;
 use bridgevla_model::policy::PolicyConfig;
 use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE, collect};
+use bridgevla_sim::eval::{EvalConfig, EvalReport, Protocol, evaluate};
 use bridgevla_sim::interval::wilson_ci95;
-use bridgevla_sim::eval::{EvalConfig, EvalReport, evaluate};
 use bridgevla_sim::scene::Embodiment;
 use bridgevla_sim::tasks::TaskKind;
+use bridgevla_train::open_loop::OpenLoopConfig;
 use bridgevla_train::recipe::TrainRecipe;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
@@ -29,7 +30,7 @@ use crate::checkpoint_policy::CheckpointPolicy;
 use crate::status::StatusLine;
 
 /// The committed simulation recipes, written into the output folder.
-const RECIPES: [(&str, &str); 11] = [
+const RECIPES: [(&str, &str); 12] = [
     (
         "stage1_human.toml",
         include_str!("../../../../recipes/sim/stage1_human.toml"),
@@ -70,6 +71,10 @@ const RECIPES: [(&str, &str); 11] = [
         "bc_upper_bound.toml",
         include_str!("../../../../recipes/sim/bc_upper_bound.toml"),
     ),
+    (
+        "memorise.toml",
+        include_str!("../../../../recipes/sim/memorise.toml"),
+    ),
     ("chain.toml", include_str!("../../../../recipes/sim/chain.toml")),
 ];
 
@@ -86,6 +91,8 @@ pub struct Scale {
     pub fewshot_episodes: usize,
     /// Robot demos of the evaluation tasks for the Table 6 upper bound (0: not collected).
     pub robot_task_episodes: usize,
+    /// Steps of the learning ladder's memorise rung (one robot episode of the first task; 0: no rung).
+    pub memorise_steps: u64,
     pub vl_episodes: usize,
     /// Optimizer steps of Stage I, II and III recipes.
     pub steps: [u64; 3],
@@ -127,7 +134,22 @@ pub struct Plan {
     pub comparisons: Vec<Comparison>,
     /// Runs whose predicted wrist3d and eef6d are projected onto the head view (the alignment figure).
     pub alignment: Vec<&'static str>,
+    /// The learning ladder's closed-loop rungs above memorise (`Scale::memorise_steps`): runs of this plan.
+    pub ladder: Vec<Rung>,
 }
+
+/// A rung of the learning ladder: what a run shows about learning, read from its pooled success over the
+/// evaluation tasks.
+#[derive(Debug, Clone)]
+pub struct Rung {
+    pub rung: u8,
+    pub run: &'static str,
+    pub what: &'static str,
+}
+
+/// The memorise rung's data: one robot episode of the first evaluation task, collected with this offset
+/// on the scale's seed (the episode's training layout is `seed + MEMORISE_OFFSET`).
+const MEMORISE_OFFSET: u64 = 50_000;
 
 const STAGE: [&str; 3] = ["I", "II", "III"];
 
@@ -247,11 +269,26 @@ impl Plan {
             let a = timer.time(format!("alignment {name}"), || self.alignment(out, name))?;
             alignment.push((*name, a));
         }
-        let results = json!({ "evaluations": evaluations });
+        let mut ladder = Vec::new();
+        if self.scale.memorise_steps > 0 {
+            ladder.extend(timer.time("memorise rung".into(), || self.memorise(out))?);
+        }
+        for rung in &self.ladder {
+            if let Some((_, rep)) = reports.iter().find(|(r, _)| r.name == rung.run) {
+                let (succ, n, prog) = pooled(rep, &self.scale.tasks);
+                let (lo, hi) = wilson(succ, n);
+                ladder.push(json!({
+                    "rung": rung.rung, "name": rung.run, "what": rung.what, "metric": "success",
+                    "value": succ, "progress": prog, "trials": n, "success_ci95": [lo, hi],
+                }));
+            }
+        }
+        let results = json!({ "evaluations": evaluations, "ladder": ladder });
         let path = out.join("results.json");
         std::fs::write(&path, serde_json::to_string_pretty(&results)?)
             .with_context(|| format!("writing {}", path.display()))?;
         let mut report = self.report(out, &reports, &timer, started.elapsed().as_secs_f64())?;
+        report += &ladder_section(&ladder);
         report += &alignment_section(&alignment);
         let path = out.join("report.md");
         std::fs::write(&path, report).with_context(|| format!("writing {}", path.display()))?;
@@ -395,8 +432,12 @@ impl Plan {
     }
 
     fn train(&self, out: &Path, run: &Run) -> anyhow::Result<()> {
+        self.train_steps(out, run, self.scale.steps[run.stage], run.stage > 0)
+    }
+
+    /// Trains `run` for `steps`; `with_vl` keeps the recipe's VL co-training at the scale's VL batch.
+    fn train_steps(&self, out: &Path, run: &Run, steps: u64, with_vl: bool) -> anyhow::Result<()> {
         let s = &self.scale;
-        let steps = s.steps[run.stage];
         let file = out.join("recipes/sim").join(run.recipe);
         let mut o = vec![
             format!("preset={:?}", s.preset),
@@ -410,7 +451,7 @@ impl Plan {
             format!("log_every={}", (steps / 50).max(1)),
         ];
         // Stage I's recipe has no VL data; every later one inherits Stage II's.
-        if run.stage > 0 {
+        if with_vl {
             o.push(format!(
                 "vl_batch_size={}",
                 if s.vl_episodes > 0 { s.vl_batch_size } else { 0 }
@@ -614,6 +655,73 @@ impl Plan {
         Ok(md)
     }
 
+    /// The memorise rung: collect one robot episode, train `memorise.toml` on it, then its open-loop error
+    /// on that episode (as a fraction of the recorded motion) and closed-loop success on its own layout.
+    fn memorise(&self, out: &Path) -> anyhow::Result<Vec<serde_json::Value>> {
+        let s = &self.scale;
+        let task = *s
+            .tasks
+            .first()
+            .context("the memorise rung needs an evaluation task")?;
+        let data = out.join("data/sim/robot_memorise");
+        let seed = s.seed + MEMORISE_OFFSET;
+        let marker = done_marker(&data);
+        if !marker.exists() {
+            if data.exists() {
+                std::fs::remove_dir_all(&data).with_context(|| format!("clearing {}", data.display()))?;
+            }
+            let summary = collect(&CollectConfig {
+                embodiment: Embodiment::Robot,
+                tasks: vec![task],
+                episodes: 1,
+                seed,
+                out: data.clone(),
+                image_size: self.image_size(),
+            })
+            .with_context(|| format!("collecting {}", data.display()))?;
+            // Trial 0 of `--protocol train` replays the layout of the first attempt: it must have been kept.
+            if summary.skipped > 0 {
+                bail!("the memorise episode's first expert attempt failed; its layout is not seed {seed}");
+            }
+            std::fs::write(&marker, serde_json::to_string(&summary)?)?;
+        }
+        let run = Run {
+            name: "memorise",
+            recipe: "memorise.toml",
+            stage: 2,
+            init_from: None,
+            evaluate: false,
+            label: "Memorise one demonstration",
+            chain: "VLM → BC on one robot episode",
+        };
+        self.train_steps(out, &run, s.memorise_steps, false)?;
+        let policy = CheckpointPolicy::load(&Self::run_dir(out, run.name), run.name)?;
+        let fit = policy.open_loop(&DataEntry::new(&data), &OpenLoopConfig::default())?;
+        let cfg = EvalConfig {
+            tasks: vec![task],
+            trials: 1,
+            image_size: self.image_size(),
+            protocol: Protocol::Train,
+            layout_seed: seed,
+            seed: s.seed,
+            ..EvalConfig::default()
+        };
+        let mut policy = policy;
+        let closed = evaluate(&cfg, &mut policy).context("evaluating the memorise rung")?;
+        let fraction = fit.translation_fraction();
+        Ok(vec![
+            json!({
+                "rung": 1, "name": "memorise", "what": "open-loop translation error / recorded motion on its one episode",
+                "metric": "open_loop_fraction", "value": fraction, "open_loop": fit, "task": task.name(),
+            }),
+            json!({
+                "rung": 1, "name": "memorise", "what": "closed-loop success on that episode's own layout",
+                "metric": "success", "value": closed.overall.success, "progress": closed.overall.progress,
+                "trials": closed.overall.trials, "layout_seed": seed, "protocol": "train", "task": task.name(),
+            }),
+        ])
+    }
+
     /// The paper's headline claim at this scale, stated with the numbers either way.
     fn claims(&self, reports: &[(&Run, EvalReport)]) -> String {
         let find = |n: &str| {
@@ -653,6 +761,41 @@ fn verdict(ours: (f64, usize, f64), base: (f64, usize, f64)) -> &'static str {
     } else {
         "not reproduced at this scale"
     }
+}
+
+/// The learning ladder's table: each rung's figure, bottom rung first.
+fn ladder_section(rungs: &[serde_json::Value]) -> String {
+    if rungs.is_empty() {
+        return String::new();
+    }
+    let mut md = "## Learning ladder\n\n\
+                  Each rung separates a failure mode: a policy that cannot memorise one demonstration cannot learn; \
+                  one that cannot clone the demonstrations of the evaluation tasks bounds what transfer can reach.\n\n\
+                  | rung | run | what | value |\n|---:|---|---|---:|\n"
+        .to_string();
+    for r in rungs {
+        let value = match (r["metric"].as_str(), r["value"].as_f64()) {
+            (Some("success"), Some(v)) => match r["success_ci95"].as_array() {
+                Some(ci) => format!(
+                    "{:.0}% [{:.0}, {:.0}] of {}",
+                    100.0 * v,
+                    100.0 * ci[0].as_f64().unwrap_or(0.0),
+                    100.0 * ci[1].as_f64().unwrap_or(1.0),
+                    r["trials"]
+                ),
+                None => format!("{:.0}% of {}", 100.0 * v, r["trials"]),
+            },
+            (_, Some(v)) => format!("{v:.2}"),
+            _ => "–".into(),
+        };
+        md += &format!(
+            "| {} | {} | {} | {value} |\n",
+            r["rung"],
+            r["name"].as_str().unwrap_or(""),
+            r["what"].as_str().unwrap_or("")
+        );
+    }
+    md + "\n"
 }
 
 /// One run's alignment: mean pixel distance (None: nothing in view) and its images.

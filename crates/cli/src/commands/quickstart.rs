@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use bridgevla_sim::tasks::TaskKind;
 
-use super::pipeline::{Comparison, PICK_PLACE_ONLY, Plan, Run, STAGE1, STAGE2, STAGE3, Scale};
+use super::pipeline::{Comparison, PICK_PLACE_ONLY, Plan, Run, Rung, STAGE1, STAGE2, STAGE3, Scale};
 use crate::args::{QuickstartArgs, Scale as StudyScale, StudyArgs};
 
 /// Three evaluation tasks, one per group the paper reports (drawer, microwave, mug/cup).
@@ -28,6 +28,7 @@ fn quickstart_scale() -> Scale {
         pick_place_episodes: 40,
         fewshot_episodes: 10,
         robot_task_episodes: 0,
+        memorise_steps: 0,
         vl_episodes: 2,
         steps: [300, 300, 150],
         batch_size: 8,
@@ -49,6 +50,7 @@ fn smoke_scale() -> Scale {
         pick_place_episodes: 1,
         fewshot_episodes: 1,
         robot_task_episodes: 0,
+        memorise_steps: 0,
         vl_episodes: 1,
         steps: [2, 2, 2],
         batch_size: 2,
@@ -66,6 +68,15 @@ fn main_results() -> Comparison {
     }
 }
 
+/// The ladder's top rung: transfer from human data with a few robot demonstrations.
+fn transfer_rung() -> Rung {
+    Rung {
+        rung: 3,
+        run: STAGE3.name,
+        what: "transfer: human data through the bridging action + few-shot robot demos (Stage I + II + III)",
+    }
+}
+
 pub fn quickstart(a: QuickstartArgs) -> anyhow::Result<ExitCode> {
     let plan = Plan {
         title: "bridgevla quickstart: simulated human and robot data → Stage I → II → III → closed-loop evaluation",
@@ -77,6 +88,7 @@ pub fn quickstart(a: QuickstartArgs) -> anyhow::Result<ExitCode> {
         runs: vec![STAGE1, STAGE2, STAGE3, PICK_PLACE_ONLY],
         comparisons: vec![main_results()],
         alignment: Vec::new(),
+        ladder: vec![transfer_rung()],
     };
     plan.execute(&a.out)?;
     Ok(ExitCode::SUCCESS)
@@ -104,6 +116,7 @@ pub fn study(a: StudyArgs) -> anyhow::Result<ExitCode> {
     let scale = match a.scale {
         _ if a.smoke => Scale {
             robot_task_episodes: 1,
+            memorise_steps: 2,
             ..smoke_scale()
         },
         // Sized for 3 hours on 2 CPU cores.
@@ -119,6 +132,7 @@ pub fn study(a: StudyArgs) -> anyhow::Result<ExitCode> {
             human_lab_episodes: 15,
             pick_place_episodes: 60,
             robot_task_episodes: 15,
+            memorise_steps: 600,
             steps: [400, 400, 200],
             trials: 8,
             ..quickstart_scale()
@@ -132,6 +146,7 @@ pub fn study(a: StudyArgs) -> anyhow::Result<ExitCode> {
             pick_place_episodes: 500,
             fewshot_episodes: 10,
             robot_task_episodes: 50,
+            memorise_steps: 2_000,
             vl_episodes: 10,
             steps: [20_000, 10_000, 3_000],
             batch_size: 64,
@@ -224,6 +239,14 @@ pub fn study(a: StudyArgs) -> anyhow::Result<ExitCode> {
             },
         ],
         alignment: vec![STAGE2.name, STAGE3.name, "no_binding"],
+        ladder: vec![
+            Rung {
+                rung: 2,
+                run: "bc_upper_bound",
+                what: "behaviour cloning of robot demos of the evaluation tasks (eef6d + gripper)",
+            },
+            transfer_rung(),
+        ],
     };
     plan.execute(&a.out)?;
     Ok(ExitCode::SUCCESS)
