@@ -11,8 +11,8 @@ use std::process::Command;
 
 use serde_json::Value;
 
-/// Measured on an AMD EPYC (Zen 3, AVX2): initialisation 12.3 cm; fitted 3.4 cm (3.6×), grippers 97.6 %;
-/// shuffled 4.5 cm (2.75×), grippers 74.3 %. The thresholds leave room on either side for other CPUs'
+/// Measured on an AMD EPYC (Zen 3, AVX2; the same bits in the release and test builds): initialisation
+/// 12.3 cm; fitted 3.4 cm (3.6×), grippers 97.6 %; shuffled 4.5 cm (2.75×), grippers 74.3 %. The thresholds leave room on either side for other CPUs'
 /// rounding, which changes the training trajectory.
 const FACTOR: f64 = 2.5;
 const GRIP_FIT: f64 = 0.9;
@@ -92,9 +92,9 @@ fn a_tiny_policy_fits_its_demonstrations_and_a_shuffled_control_does_not() {
             "--embodiment",
             "robot",
             "--tasks",
-            "open_drawer",
+            "close_microwave,bowl_into_microwave",
             "--episodes",
-            "2",
+            "1",
         ])
         .arg("--out")
         .arg(&data));

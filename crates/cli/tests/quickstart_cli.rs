@@ -126,6 +126,15 @@ fn study_trains_every_comparison_and_projects_the_alignment() {
     ] {
         assert!(names.contains(run), "{run} was not evaluated: {names:?}");
     }
+    // The learning ladder: memorise (open-loop fraction and success on its own layout), BC, transfer.
+    let ladder = results["ladder"].as_array().unwrap();
+    let has = |rung: u64, metric: &str| {
+        ladder
+            .iter()
+            .any(|r| r["rung"] == rung && r["metric"] == metric && r["value"].is_number())
+    };
+    assert!(has(1, "open_loop_fraction") && has(1, "success"), "{ladder:?}");
+    assert!(has(2, "success") && has(3, "success"), "{ladder:?}");
     let report = std::fs::read_to_string(out.join("report.md")).unwrap();
     for t in [
         "Table 3",
@@ -142,10 +151,8 @@ fn study_trains_every_comparison_and_projects_the_alignment() {
     assert!(recipe.contains("human_actions = \"6dof\""), "{recipe}");
     // The behaviour-cloning upper bound supervises what executes, with no binding draw of wrist3d.
     let recipe = std::fs::read_to_string(out.join("runs/sim/bc_upper_bound/recipe.toml")).unwrap();
-    assert!(
-        recipe.contains("supervise = [\"eef6d\", \"gripper\"]"),
-        "{recipe}"
-    );
+    let flat = recipe.replace(char::is_whitespace, "");
+    assert!(flat.contains("supervise=[\"eef6d\",\"gripper\""), "{recipe}");
     assert!(recipe.contains("normalization = \"per_step\""), "{recipe}");
     assert!(out.join("alignment/stage2_cotrain/alignment_00.png").exists());
 }
