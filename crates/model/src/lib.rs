@@ -7,7 +7,7 @@
 //!   SwiGLU). candle's fused `softmax_last_dim` / `rms_norm` / `rope` record no backward pass, so each
 //!   layer uses them only when nothing in its inputs is tracked for gradients and falls back to a
 //!   composite, differentiable form otherwise. [`layers::gemm`] is the CPU matrix product they all
-//!   use (AVX-512, with a backward pass), faster than candle's on f32.
+//!   use (AVX-512 or AVX2 + FMA, chosen at run time, with a backward pass), faster than candle's on f32.
 //! - [`qwen2_5_vl`]: the Qwen2.5-VL backbone (config, image processor, vision tower, M-RoPE LLM,
 //!   loader for Hugging Face folders, tokenizer + chat template, greedy generation, benchmarks).
 //! - [`policy`]: the bridging VLA — the action expert sharing each attention layer with the LLM, the
@@ -19,6 +19,7 @@ pub mod error;
 pub mod layers;
 pub mod policy;
 pub mod qwen2_5_vl;
+pub mod testing;
 
 pub use error::{ModelError, Result};
 

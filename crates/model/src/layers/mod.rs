@@ -7,9 +7,10 @@
 //! do have one; untracked inference (weights loaded from safetensors) keeps candle's fused kernels.
 //!
 //! Every large product (each [`Linear`], attention's scores and values) goes through
-//! [`gemm::matmul`]: our AVX-512 f32 GEMM on the CPU, a candle op with its own backward pass, and
-//! candle's matmul elsewhere (CUDA, other dtypes, CPUs without AVX-512F), and in bf16 inside an
-//! [`autocast`] scope (mixed-precision training on GPUs).
+//! [`gemm::matmul`]: our f32 GEMM on the CPU (AVX-512 or AVX2 + FMA micro-kernels), a candle op with
+//! its own backward pass, and candle's matmul elsewhere (CUDA, other dtypes, the `portable` CPU
+//! path), and in bf16 inside an [`autocast`] scope (mixed-precision training on GPUs). Which CPU
+//! kernels run is chosen once per process from the CPU's features ([`cpu_kernels`]).
 //!
 //! Two fusions candle has no form of run on the CPU whether tracked or not: a linear layer's bias is
 //! added in the GEMM's store ([`gemm::matmul_bias`]), and the SwiGLU gate `silu(g) ⊙ u` is one pass
@@ -17,6 +18,7 @@
 
 pub mod attention;
 pub mod autocast;
+pub mod cpu_kernels;
 pub mod gemm;
 pub mod linear;
 pub mod mlp;
