@@ -1,12 +1,37 @@
 //! Our CPU GEMM (`layers::gemm`) against a naive f64 product on random and edge shapes, through
-//! transposed, strided and non-contiguous views; its thread split (bit-identical for every plan); its
-//! backward pass against candle's matmul, the exact f64 gradients and central differences; weights
-//! packed for inference (bit-identical to the view path); and the routing to candle's matmul where
-//! the kernel does not apply.
+//! transposed, strided and non-contiguous views; its thread split (bit-identical for every plan, and
+//! to a scalar `mul_add` loop over the same depth blocks); its backward pass against candle's
+//! matmul, the exact f64 gradients and central differences; weights packed for inference
+//! (bit-identical to the view path); and the routing to candle's matmul where the kernel does not
+//! apply (the `portable` path among others).
+//!
+//! Every test runs each micro-kernel this CPU has (AVX-512, AVX2 + FMA); each one it lacks is
+//! reported as a `SKIP` line on stderr and in the skip log (`bridgevla_model::testing`).
 
+use bridgevla_model::layers::cpu_kernels::{CpuKernels, with_kernels};
 use bridgevla_model::layers::gemm::{self, Gemm, matmul};
 use bridgevla_model::layers::{Linear, is_tracked};
+use bridgevla_model::testing::kernels_to_test;
 use candle_core::{D, DType, Device, IndexOp, Tensor, Var};
+
+/// Our GEMM's CPU paths, widest first.
+const OURS: [CpuKernels; 2] = [CpuKernels::Avx512, CpuKernels::Avx2];
+
+/// Runs `f` on this thread under each of [`OURS`] the CPU has, reporting the others as skipped.
+fn for_each_kernel(test: &str, f: impl Fn(CpuKernels)) {
+    for k in kernels_to_test(test, &OURS) {
+        with_kernels(k, || f(k)).unwrap();
+    }
+}
+
+/// Our micro-kernels this CPU runs, reporting the others as skipped.
+#[cfg(target_arch = "x86_64")]
+fn isas(test: &str) -> Vec<gemm::kernel::Isa> {
+    kernels_to_test(test, &OURS)
+        .into_iter()
+        .filter_map(gemm::kernel::Isa::of)
+        .collect()
+}
 
 /// Deterministic values in [-1, 1) (a 64-bit LCG), so failures reproduce.
 fn values(n: usize, seed: u64) -> Vec<f32> {
@@ -124,12 +149,13 @@ fn layouts(rows: usize, cols: usize, seed: u64) -> Vec<(&'static str, Tensor)> {
 
 #[test]
 fn gemm_matches_an_f64_reference_on_random_and_edge_shapes() {
-    if !gemm::available() {
-        eprintln!("skipped: no AVX-512F");
-        return;
-    }
-    // Edges of every blocking level: 1×1×1, single rows/columns, sizes one off the 12 × 32 tile,
-    // k not a multiple of anything and above the 256-deep block, m above the 240-row block.
+    for_each_kernel("gemm_matches_an_f64_reference", gemm_matches_an_f64_reference);
+}
+
+fn gemm_matches_an_f64_reference(kernels: CpuKernels) {
+    // Edges of every blocking level: 1×1×1, single rows/columns, sizes one off the 12 × 32 and
+    // 6 × 16 tiles, k not a multiple of anything and above the 256-deep block, m above the 240-row
+    // block, n above the AVX2 kernel's 256-column block.
     let shapes = [
         (1, 1, 1),
         (1, 7, 1),
@@ -142,6 +168,7 @@ fn gemm_matches_an_f64_reference_on_random_and_edge_shapes() {
         (7, 600, 3),
         (241, 19, 70),
         (100, 300, 129),
+        (7, 17, 300),
     ];
     for (si, &(m, k, n)) in shapes.iter().enumerate() {
         for (an, a) in layouts(m, k, 10 * si as u64) {
@@ -150,7 +177,10 @@ fn gemm_matches_an_f64_reference_on_random_and_edge_shapes() {
                 let got = op(&a, &b);
                 assert_eq!(got.dims(), &[m, n]);
                 let err = rel_err(&got, &want);
-                assert!(err <= 1e-5, "{m}×{k}×{n}, a {an}, b {bn}: relative error {err:e}");
+                assert!(
+                    err <= 1e-5,
+                    "{kernels}: {m}×{k}×{n}, a {an}, b {bn}: relative error {err:e}"
+                );
             }
         }
     }
@@ -158,9 +188,10 @@ fn gemm_matches_an_f64_reference_on_random_and_edge_shapes() {
 
 #[test]
 fn gemm_handles_batches_broadcast_and_unfoldable_leading_dimensions() {
-    if !gemm::available() {
-        return;
-    }
+    for_each_kernel("gemm_handles_batches", |_| gemm_handles_batches());
+}
+
+fn gemm_handles_batches() {
     // Attention's shapes: (b, h, s, d) · (b, h, d, s) with the second a transposed view.
     let q = tensor(&[2, 3, 37, 20], 1);
     let k = tensor(&[2, 3, 29, 20], 2).t().unwrap();
@@ -183,9 +214,10 @@ fn gemm_handles_batches_broadcast_and_unfoldable_leading_dimensions() {
 
 #[test]
 fn empty_and_zero_depth_products() {
-    if !gemm::available() {
-        return;
-    }
+    for_each_kernel("empty_and_zero_depth_products", |_| empty_products());
+}
+
+fn empty_products() {
     let zero_k = op(
         &Tensor::zeros((5, 0), DType::F32, &Device::Cpu).unwrap(),
         &Tensor::zeros((0, 4), DType::F32, &Device::Cpu).unwrap(),
@@ -232,10 +264,14 @@ fn transposed(data: &[f32], k: usize) -> gemm::kernel::MatRef<'_> {
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn packed_weights_give_the_view_paths_products_bit_for_bit() {
-    use gemm::kernel::{Dims, PackedB, gemm as run, gemm_packed};
-    if !gemm::available() {
-        return;
+    for isa in isas("packed_weights_give_the_view_paths_products") {
+        packed_weights_match_the_view_path(isa);
     }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn packed_weights_match_the_view_path(isa: gemm::kernel::Isa) {
+    use gemm::kernel::{Dims, PackedB, gemm as run, gemm_packed};
     // `x · Wᵀ` with W (n, k): one row (a decoding step), edge panels in every dimension, several
     // depth blocks, and products split over threads into parts of one or several packed blocks.
     for (m, k, n) in [
@@ -247,15 +283,15 @@ fn packed_weights_give_the_view_paths_products_bit_for_bit() {
     ] {
         let (x, w, bias) = (values(m * k, 11), values(n * k, 12), values(n, 13));
         let (xv, wt) = (row_major(&x, k), transposed(&w, k));
-        let packed = PackedB::new(wt, k, n).unwrap();
+        let packed = PackedB::new(isa, wt, k, n).unwrap();
         let dims = Dims { batch: 1, m, k, n };
         for threads in [1, 2, 3] {
             for bias in [None, Some(&bias[..])] {
-                let want = run(dims, xv, wt, bias, threads).unwrap();
+                let want = run(isa, dims, xv, wt, bias, threads).unwrap();
                 let got = gemm_packed(dims, xv, &packed, bias, threads).unwrap();
                 assert!(
                     got == want,
-                    "{dims:?}, {threads} threads, bias {}: packed differs",
+                    "{isa:?}: {dims:?}, {threads} threads, bias {}: packed differs",
                     bias.is_some()
                 );
             }
@@ -271,7 +307,7 @@ fn packed_weights_give_the_view_paths_products_bit_for_bit() {
     }
     // A packed weight refuses a product of another depth.
     let (w, x) = (values(40 * 30, 14), values(8 * 31, 15));
-    let packed = PackedB::new(transposed(&w, 30), 30, 40).unwrap();
+    let packed = PackedB::new(isa, transposed(&w, 30), 30, 40).unwrap();
     let dims = Dims {
         batch: 1,
         m: 8,
@@ -284,9 +320,10 @@ fn packed_weights_give_the_view_paths_products_bit_for_bit() {
 
 #[test]
 fn a_linear_layer_packed_for_inference_keeps_its_outputs_and_refuses_gradients() {
-    if !gemm::available() {
-        return;
-    }
+    for_each_kernel("a_linear_layer_packed_for_inference", |_| packed_linear_layer());
+}
+
+fn packed_linear_layer() {
     let (w, b) = (tensor(&[70, 90], 21), tensor(&[70], 22));
     let x = tensor(&[2, 30, 90], 23);
     // The weight is packed through its strides: a transposed view packs as its copy would.
@@ -318,10 +355,14 @@ fn a_linear_layer_packed_for_inference_keeps_its_outputs_and_refuses_gradients()
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn every_thread_split_gives_bit_identical_results() {
-    use gemm::kernel::{Dims, MatRef, gemm as run, plan};
-    if !gemm::available() {
-        return;
+    for isa in isas("every_thread_split_gives_bit_identical_results") {
+        every_thread_split_is_bit_identical(isa);
     }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn every_thread_split_is_bit_identical(isa: gemm::kernel::Isa) {
+    use gemm::kernel::{Dims, MatRef, gemm as run, plan};
     // Each case is large enough to be split: along n (a linear layer, and a batch of products
     // with more rows than one packed A block), along m (a narrow n), and by batch element (many
     // small products). Where parts split along n they share one packing of A, so these cases also
@@ -342,23 +383,27 @@ fn every_thread_split_gives_bit_identical_results() {
             row_stride: cols,
             col_stride: 1,
         };
-        let single = run(dims, view(&a, m, k), view(&b, k, n), None, 1).unwrap();
+        let single = run(isa, dims, view(&a, m, k), view(&b, k, n), None, 1).unwrap();
+        assert!(
+            single == fma_reference(dims, &a, &b),
+            "{isa:?}: {dims:?} differs from the scalar mul_add loop"
+        );
         for threads in [2, 3, 4] {
             assert!(
-                plan(dims, threads).len() > 1,
+                plan(isa, dims, threads).len() > 1,
                 "{dims:?} should split over {threads} threads"
             );
-            let split = run(dims, view(&a, m, k), view(&b, k, n), None, threads).unwrap();
+            let split = run(isa, dims, view(&a, m, k), view(&b, k, n), None, threads).unwrap();
             assert!(
                 single == split,
-                "{dims:?} over {threads} threads differs from one thread"
+                "{isa:?}: {dims:?} over {threads} threads differs from one thread"
             );
             let bias = values(n, 9);
-            let with_bias = run(dims, view(&a, m, k), view(&b, k, n), Some(&bias), threads).unwrap();
+            let with_bias = run(isa, dims, view(&a, m, k), view(&b, k, n), Some(&bias), threads).unwrap();
             let added: Vec<f32> = single.iter().enumerate().map(|(i, c)| c + bias[i % n]).collect();
             assert!(
                 with_bias == added,
-                "{dims:?} over {threads} threads: the bias is not added exactly once"
+                "{isa:?}: {dims:?} over {threads} threads: the bias is not added exactly once"
             );
         }
         let at = Tensor::from_vec(a.clone(), (batch, m, k), &Device::Cpu).unwrap();
@@ -371,10 +416,14 @@ fn every_thread_split_gives_bit_identical_results() {
 #[cfg(target_arch = "x86_64")]
 #[test]
 fn views_outside_their_buffer_are_refused() {
-    use gemm::kernel::{Dims, MatRef, gemm as run};
-    if !gemm::available() {
-        return;
+    for isa in isas("views_outside_their_buffer_are_refused") {
+        views_outside_are_refused(isa);
     }
+}
+
+#[cfg(target_arch = "x86_64")]
+fn views_outside_are_refused(isa: gemm::kernel::Isa) {
+    use gemm::kernel::{Dims, MatRef, gemm as run};
     let data = vec![0f32; 10];
     let a = MatRef {
         data: &data,
@@ -384,6 +433,7 @@ fn views_outside_their_buffer_are_refused() {
         col_stride: 1,
     };
     let err = run(
+        isa,
         Dims {
             batch: 1,
             m: 3,
@@ -408,9 +458,12 @@ fn views_outside_their_buffer_are_refused() {
 
 #[test]
 fn matmul_bias_adds_the_bias_once_to_every_row() {
-    if !gemm::available() {
-        return;
-    }
+    for_each_kernel("matmul_bias_adds_the_bias_once", |_| {
+        matmul_bias_adds_the_bias_once()
+    });
+}
+
+fn matmul_bias_adds_the_bias_once() {
     // Several depth blocks (k > 256), edge tiles, a batch, and a product split over threads.
     for (shape_a, shape_b) in [
         (vec![30, 600], vec![600, 70]),
@@ -446,9 +499,10 @@ fn grads_of(a: &Tensor, b: &Tensor, r: &Tensor, f: impl Fn(&Tensor, &Tensor) -> 
 
 #[test]
 fn backward_matches_candle_the_exact_gradients_and_finite_differences() {
-    if !gemm::available() {
-        return;
-    }
+    for_each_kernel("backward_matches_candle", |_| backward_matches());
+}
+
+fn backward_matches() {
     for (batch, m, k, n) in [(1, 13, 70, 37), (3, 20, 9, 33)] {
         let a = tensor(&[batch, m, k], 1);
         let b = tensor(&[batch, k, n], 2);
@@ -516,9 +570,10 @@ fn backward_matches_candle_the_exact_gradients_and_finite_differences() {
 
 #[test]
 fn linear_gradients_through_the_op_match_candles_matmul() {
-    if !gemm::available() {
-        return;
-    }
+    for_each_kernel("linear_gradients_through_the_op", |_| linear_gradients_match());
+}
+
+fn linear_gradients_match() {
     let x = tensor(&[2, 9, 24], 1);
     let w = Var::from_tensor(&tensor(&[40, 24], 2)).unwrap();
     let bias = Var::from_tensor(&tensor(&[40], 3)).unwrap();
@@ -583,7 +638,7 @@ fn other_dtypes_short_products_and_bad_shapes_route_or_fail_clearly() {
         !gemm::uses_kernel(&row, &tensor(&[16, 4], 4)),
         "a 1-row product goes to candle"
     );
-    if gemm::available() {
+    for_each_kernel("other_dtypes_short_products_and_bad_shapes", |_| {
         assert!(gemm::uses_kernel(&tensor(&[8, 5], 1), &tensor(&[5, 3], 2)));
         let err = tensor(&[8, 5], 1)
             .apply_op2_no_bwd(&tensor(&[4, 3], 2), &Gemm)
@@ -594,9 +649,128 @@ fn other_dtypes_short_products_and_bad_shapes_route_or_fail_clearly() {
         );
         let err = matmul(&tensor(&[2, 8, 5], 1), &tensor(&[3, 5, 3], 2)).unwrap_err();
         assert!(err.to_string().contains("cannot multiply"), "{err}");
-    }
+    });
     // Indexing and reductions over a result work as for any tensor (the op's shape is right).
     let c = matmul(&tensor(&[6, 4], 5), &tensor(&[4, 7], 6)).unwrap();
     assert_eq!(c.i(2).unwrap().dims(), &[7]);
     assert_eq!(c.sum(D::Minus1).unwrap().dims(), &[6]);
+}
+
+/// The kernels' sums in scalar code, for row-major `(batch, m, k) · (batch, k, n)` data: per depth
+/// block of [`gemm::kernel::KC`], one `mul_add` per depth in order from zero, added to the earlier
+/// blocks' sum. The same operations in the same order as both micro-kernels, so the same bits.
+#[cfg(target_arch = "x86_64")]
+fn fma_reference(dims: gemm::kernel::Dims, a: &[f32], b: &[f32]) -> Vec<f32> {
+    let gemm::kernel::Dims { batch, m, k, n } = dims;
+    let mut c = vec![0f32; batch * m * n];
+    for t in 0..batch {
+        for i in 0..m {
+            for j in 0..n {
+                let mut total = 0f32;
+                for pc in (0..k).step_by(gemm::kernel::KC) {
+                    let mut s = 0f32;
+                    for p in pc..k.min(pc + gemm::kernel::KC) {
+                        s = a[(t * m + i) * k + p].mul_add(b[(t * k + p) * n + j], s);
+                    }
+                    total = if pc == 0 { s } else { s + total };
+                }
+                c[(t * m + i) * n + j] = total;
+            }
+        }
+    }
+    c
+}
+
+/// A `(rows, cols)` kernel operand at `offset` with the given strides.
+#[cfg(target_arch = "x86_64")]
+fn strided(data: &[f32], offset: usize, row_stride: usize, col_stride: usize) -> gemm::kernel::MatRef<'_> {
+    gemm::kernel::MatRef {
+        data,
+        offset,
+        batch_stride: 0,
+        row_stride,
+        col_stride,
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[test]
+fn every_kernel_gives_the_scalar_fma_loops_bits_through_every_view() {
+    use gemm::kernel::{Dims, gemm as run};
+    // Edge tiles of both kernels, several depth blocks (one of them short), and the strided and
+    // transposed views of `layouts` (packed through the transposition and the strided paths).
+    for isa in isas("every_kernel_gives_the_scalar_fma_loops_bits") {
+        for (m, k, n) in [(1, 1, 1), (13, 33, 17), (25, 600, 70), (7, 257, 300)] {
+            let (a, b) = (tensor(&[m, k], 31), tensor(&[k, n], 32));
+            let want = fma_reference(
+                Dims { batch: 1, m, k, n },
+                &a.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+                &b.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+            );
+            for (an, av) in layouts(m, k, 31) {
+                for (bn, bv) in layouts(k, n, 32) {
+                    let view = |t: &Tensor| -> (Vec<f32>, usize, usize, usize) {
+                        let (storage, layout) = t.storage_and_layout();
+                        let candle_core::Storage::Cpu(candle_core::CpuStorage::F32(data)) = &*storage else {
+                            panic!("f32 CPU tensor expected")
+                        };
+                        (
+                            data.clone(),
+                            layout.start_offset(),
+                            layout.stride()[0],
+                            layout.stride()[1],
+                        )
+                    };
+                    let ((ad, ao, ar, ac), (bd, bo, br, bc)) = (view(&av), view(&bv));
+                    for threads in [1, 2] {
+                        let got = run(
+                            isa,
+                            Dims { batch: 1, m, k, n },
+                            strided(&ad, ao, ar, ac),
+                            strided(&bd, bo, br, bc),
+                            None,
+                            threads,
+                        )
+                        .unwrap();
+                        assert!(
+                            got == want,
+                            "{isa:?}: {m}×{k}×{n}, a {an}, b {bn}, {threads} threads: not the scalar loop's bits"
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn the_portable_path_uses_candles_matmul_and_the_op_says_so() {
+    with_kernels(CpuKernels::Portable, || {
+        let (a, b) = (tensor(&[8, 5], 1), tensor(&[5, 3], 2));
+        assert!(!gemm::available());
+        assert!(!gemm::uses_kernel(&a, &b));
+        let want = a
+            .matmul(&b)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let got = matmul(&a, &b)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        assert_eq!(got, want);
+        let linear = Linear::from_weights(tensor(&[3, 5], 3), None);
+        let mut packed = linear.clone();
+        assert!(
+            !packed.pack_for_inference().unwrap(),
+            "nothing to pack for on portable"
+        );
+        let err = a.apply_op2_no_bwd(&b, &Gemm).unwrap_err();
+        assert!(err.to_string().contains("portable"), "{err}");
+    })
+    .unwrap();
 }

@@ -1,5 +1,7 @@
-//! The blocked f32 GEMM behind [`super::Gemm`]: packing, the AVX-512 micro-kernel, the cache
-//! blocking and the split over threads. All of this crate's `unsafe` for the GEMM lives here.
+//! The blocked f32 GEMM behind [`super::Gemm`]: packing, the cache blocking and the split over
+//! threads, generic over the micro-kernel of one instruction set ([`Isa`]): AVX-512F (`avx512.rs`,
+//! 12 × 32 tiles) or AVX2 + FMA (`avx2.rs`, 6 × 16 tiles). All of this crate's `unsafe` for the GEMM
+//! lives here and in those two files.
 //!
 //! Shapes: `a: (batch, m, k)`, `b: (batch, k, n)`, each an arbitrary strided view of an `f32`
 //! slice ([`MatRef`]) -> `c: (batch, m, n)`, a fresh row-major `Vec<f32>`.
@@ -7,58 +9,48 @@
 //! Loop nest (per batch element and per thread's share of the output), as in the BLIS design:
 //!
 //! ```text
-//! for jc in 0..n step NC            B block (KC × NC, 1 MiB) stays in L2
+//! for jc in 0..n step NC            B block (KC × NC) stays in L2
 //!   for pc in 0..k step KC          pack B[pc.., jc..] into NR-column panels
 //!     for ic in 0..m step MC        pack A[ic.., pc..] into MR-row panels (or find it packed)
-//!       for ir in 0..MC step MR     one A micro-panel (MR × KC, 12 KiB) stays in L1
+//!       for ir in 0..MC step MR     one A micro-panel (MR × KC) stays in L1
 //!         for jr in 0..NC step NR   micro-kernel: C[MR × NR] (+)= Ã[MR × KC] · B̃[KC × NR]
 //! ```
+//!
+//! The tile (MR × NR) and the block widths (MC, NC) are the kernel's (the `Kernel` trait); the
+//! depth of a block, [`KC`], is the same for both, and both kernels sum each depth block with one
+//! FMA per depth in depth order, so they give the same bits as each other and as a scalar loop of
+//! `mul_add` over the same depth blocks (the tests check all three).
 //!
 //! When a product is split by columns, every part would pack the same rows of A, so A is packed
 //! whole once before the parts start ([`gemm`] with `shares_a`) and the parts only pack B.
 //!
 //! A weight used for inference can be packed once instead ([`PackedB`], [`gemm_packed`]): the
-//! products then only read its blocks (NC = 512 columns), and each micro-kernel call prefetches a
+//! products then only read its blocks (NC_PACKED columns), and each micro-kernel call prefetches a
 //! share of the next block into L2, so the weight streams in while the current block is used.
 //! Packing on the fly reads a weight's 16-row groups at a few GB/s, in a burst before each block's
 //! products; with few rows (the LLM's 226 tokens) that burst took 13-19 % of the product.
 //!
-//! The kernel broadcasts A and loads B as vectors, so A's micro-panel plays the part BLIS gives
+//! The kernels broadcast A and load B as vectors, so A's micro-panel plays the part BLIS gives
 //! the broadcast operand: the small one that sits in L1 while the vector operand streams from L2.
-//! Its depth loop is inline assembly ([`depth_loop`]): the compiler would not fold the broadcasts
-//! of A into the FMAs, and the separate loads cost ~15 % of the tile's speed.
 //!
 //! Packing reads the operands through their strides, so a transposed weight (`x · Wᵀ`) or a
 //! transposed activation (`aᵀ · g` in a backward pass) is never materialised. Panels are zero
 //! padded to whole MR / NR, so the micro-kernel always runs full tiles and only its store is
 //! masked at the edges.
 
-use std::arch::x86_64::{
-    __m512, __mmask16, _MM_HINT_T0, _mm_prefetch, _mm512_add_ps, _mm512_loadu_ps, _mm512_mask_storeu_ps,
-    _mm512_maskz_loadu_ps, _mm512_setzero_ps, _mm512_shuffle_f32x4, _mm512_shuffle_ps, _mm512_storeu_ps,
-    _mm512_unpackhi_ps, _mm512_unpacklo_ps,
-};
+mod avx2;
+mod avx512;
+
 use std::cell::RefCell;
 use std::ops::Range;
 
 use super::GemmError;
+use crate::layers::cpu_kernels::CpuKernels;
 use crate::layers::rows::{OutPtr, run_tasks};
 
-/// Rows of one micro-tile: 12 rows × 2 vectors = 24 accumulators of the 32 zmm registers, leaving
-/// room for the two B vectors and the broadcast A value.
-pub const MR: usize = 12;
-/// Columns of one micro-tile: two 16-lane f32 vectors.
-pub const NR: usize = 32;
-/// Depth of one packed block: an MR × KC A micro-panel is 12 KiB of the 48 KiB L1d, a KC × NR B
-/// micro-panel (streamed) 32 KiB.
-const KC: usize = 256;
-/// Rows of one packed A block: MC × KC × 4 B = 240 KiB.
-const MC: usize = 240;
-/// Columns of one packed B block: KC × NC × 4 B = 1 MiB of the 2 MiB L2.
-const NC: usize = 1024;
-/// Columns of one B block when B is a [`PackedB`]: the next block is prefetched into L2 while this
-/// one is used, and the two (2 × 512 KiB) must fit beside the A panels and the C tiles.
-const NC_PACKED: usize = 512;
+/// Depth of one packed block, for both kernels (so that they round alike): an A micro-panel is
+/// 12 KiB (AVX-512) or 6 KiB (AVX2) of L1d, a streamed B micro-panel 32 KiB or 16 KiB.
+pub const KC: usize = 256;
 /// Below this many flops (2·batch·m·n·k) one thread does the whole product: waking a second
 /// thread costs a few microseconds.
 const PARALLEL_MIN_FLOPS: usize = 4_000_000;
@@ -71,15 +63,121 @@ const SPLIT_GEMM_MIN_FLOPS: usize = 32_000_000;
 /// the operand that is not split (none for A split by columns: it is packed once, see `shares_a`).
 const FINE_SPLIT_MIN_FLOPS: usize = 100_000_000;
 /// Wide products split by columns get up to four parts per thread, as long as each part keeps at
-/// least this many NR-column tiles: a narrower part re-reads all of packed A for too few columns
-/// (measured on the 3B prefix's products, in one process: 4 parts per thread were 3-4 % faster for
-/// the LLM's gate/up and the vision MLP's up projection, but 2-5 % slower for the down projections at
-/// 5-8 tiles per part, and 15-18 % slower at 2-4).
-const MIN_PART_TILES: usize = 16;
+/// least this many columns: a narrower part re-reads all of packed A for too few columns (measured
+/// with the AVX-512 kernel on the 3B prefix's products, in one process: 4 parts per thread were
+/// 3-4 % faster for the LLM's gate/up and the vision MLP's up projection, but 2-5 % slower for the
+/// down projections at 5-8 32-column tiles per part, and 15-18 % slower at 2-4).
+const MIN_PART_COLS: usize = 512;
 
 /// The largest whole packing of A (in f32 values, 64 MiB) kept for the next product; a larger one
 /// (a training step's long batches) is freed after its product rather than held for the process.
 const SHARED_A_KEEP: usize = 16 << 20;
+
+/// The instruction set of one of our micro-kernels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Isa {
+    /// AVX-512F: 12 × 32 tiles.
+    Avx512,
+    /// AVX2 with FMA: 6 × 16 tiles.
+    Avx2,
+}
+
+impl Isa {
+    /// Both kernels, widest first.
+    pub const ALL: [Isa; 2] = [Isa::Avx512, Isa::Avx2];
+
+    /// Our kernel for a CPU kernel path: none on `portable` (candle's matmul).
+    pub fn of(kernels: CpuKernels) -> Option<Isa> {
+        match kernels {
+            CpuKernels::Avx512 => Some(Isa::Avx512),
+            CpuKernels::Avx2 => Some(Isa::Avx2),
+            CpuKernels::Portable => None,
+        }
+    }
+
+    /// The CPU kernel path this kernel belongs to.
+    pub fn kernels(self) -> CpuKernels {
+        match self {
+            Isa::Avx512 => CpuKernels::Avx512,
+            Isa::Avx2 => CpuKernels::Avx2,
+        }
+    }
+
+    /// The micro-tile, `(MR, NR)`.
+    pub fn tile(self) -> (usize, usize) {
+        match self {
+            Isa::Avx512 => (avx512::Avx512::MR, avx512::Avx512::NR),
+            Isa::Avx2 => (avx2::Avx2::MR, avx2::Avx2::NR),
+        }
+    }
+
+    /// An error unless this CPU runs the kernel, so the entry points' unchecked loads are sound.
+    fn require(self) -> Result<(), GemmError> {
+        self.kernels().require("gemm")?;
+        Ok(())
+    }
+}
+
+/// One instruction set's micro-kernel and the block sizes around it; the driver below is generic
+/// over it.
+///
+/// # Safety
+/// Implementations do what the methods' docs say given their preconditions, and touch no memory
+/// beyond what those name; the driver calls them only after [`Isa::require`] for `ISA`.
+unsafe trait Kernel {
+    const ISA: Isa;
+    /// Rows of one micro-tile (at most LANES).
+    const MR: usize;
+    /// Columns of one micro-tile (a multiple of LANES).
+    const NR: usize;
+    /// f32 lanes of one vector: the block of the transposition.
+    const LANES: usize;
+    /// Rows of one packed A block (a multiple of MR).
+    const MC: usize;
+    /// Columns of one B block packed as the product goes (a multiple of NR).
+    const NC: usize;
+    /// Columns of one block of a [`PackedB`] (a multiple of NR).
+    const NC_PACKED: usize;
+    /// The order of the two innermost loops: B's micro-panel kept in L1 while A's stream past it
+    /// (`true`, as BLIS does), or A's micro-panel kept while B's stream (`false`).
+    const B_PANEL_IN_L1: bool;
+
+    /// Writes the transposition of up to LANES contiguous runs of `depth` values:
+    /// `dst[p·ld + i] = runs[i][p]` for `p < depth` and `i < width` (≤ LANES), with zeros in the
+    /// lanes past `runs.len()`; nothing else of `dst` is written.
+    ///
+    /// # Safety
+    /// The CPU runs `ISA`.
+    unsafe fn transpose_into(runs: &[&[f32]], depth: usize, dst: &mut [f32], ld: usize, width: usize);
+
+    /// `C[mr × nr] = Ã · B̃` (or `+=` when `accumulate`), then `+ bias` if given, for one MR × NR
+    /// tile: each element is the sum of its `kc` products, one FMA per depth in depth order from
+    /// zero, to which the tile's old value and then the bias are added.
+    ///
+    /// # Safety
+    /// - the CPU runs `ISA`;
+    /// - `a` points to `kc · MR` readable f32 (an A panel) and `b` to `kc · NR` readable f32 (a B
+    ///   panel);
+    /// - `bias` is null or points to `nr` readable f32 (the tile's columns of the bias);
+    /// - `mr ≤ MR`, `nr ≤ NR`, and `c` points to `mr` rows of `nr` writable f32 with row stride
+    ///   `ldc` that no other thread accesses during the call.
+    ///
+    /// `prefetch` is where to start pulling `kc / 8` lines (of some later B block) into L2, one
+    /// every 8 depths; any address will do, as a prefetch never faults.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn micro_kernel(
+        kc: usize,
+        a: *const f32,
+        b: *const f32,
+        c: *mut f32,
+        ldc: usize,
+        mr: usize,
+        nr: usize,
+        accumulate: bool,
+        bias: *const f32,
+        prefetch: *const f32,
+    );
+}
 
 /// The problem size: `batch` independent `(m × k) · (k × n)` products.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -141,22 +239,6 @@ impl MatRef<'_> {
     }
 }
 
-/// Whether this CPU runs the AVX-512 kernel (checked once by the standard library, then cached).
-pub fn supported() -> bool {
-    std::arch::is_x86_feature_detected!("avx512f")
-}
-
-/// [`supported`], as the error the entry points return without it.
-fn require_avx512() -> Result<(), GemmError> {
-    if supported() {
-        Ok(())
-    } else {
-        Err(GemmError::Unsupported {
-            reason: "this CPU has no AVX-512F",
-        })
-    }
-}
-
 /// One thread's share of the output: batch elements × rows × columns.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Part {
@@ -168,8 +250,10 @@ pub struct Part {
 /// Splits `dims` into disjoint parts of the output for `threads` threads. Small products stay
 /// whole; batches of small products are shared by batch element; a large product is split along
 /// n (each part packs only its own columns of B, the weight in `x · Wᵀ`) unless n is too narrow,
-/// then along m. Above [`FINE_SPLIT_MIN_FLOPS`] there are two to four parts per thread.
-pub fn plan(dims: Dims, threads: usize) -> Vec<Part> {
+/// then along m, in whole tiles of `isa`'s kernel. Above [`FINE_SPLIT_MIN_FLOPS`] there are two to
+/// four parts per thread.
+pub fn plan(isa: Isa, dims: Dims, threads: usize) -> Vec<Part> {
+    let (mr, nr) = isa.tile();
     let Dims { batch, m, k, n } = dims;
     let whole = Part {
         batches: 0..batch,
@@ -192,15 +276,15 @@ pub fn plan(dims: Dims, threads: usize) -> Vec<Part> {
             })
             .collect();
     }
-    let n_tiles = n.div_ceil(NR);
-    let m_tiles = m.div_ceil(MR);
+    let n_tiles = n.div_ceil(nr);
+    let m_tiles = m.div_ceil(mr);
     if n_tiles >= 2 * parts || n_tiles >= m_tiles {
         let parts = if fine {
-            threads * (n_tiles / (threads * MIN_PART_TILES)).clamp(2, 4)
+            threads * (n_tiles / (threads * MIN_PART_COLS.div_ceil(nr))).clamp(2, 4)
         } else {
             parts
         };
-        split(n, parts, NR)
+        split(n, parts, nr)
             .into_iter()
             .map(|cols| Part {
                 batches: 0..batch,
@@ -209,7 +293,7 @@ pub fn plan(dims: Dims, threads: usize) -> Vec<Part> {
             })
             .collect()
     } else {
-        split(m, parts, MR)
+        split(m, parts, mr)
             .into_iter()
             .map(|rows| Part {
                 batches: 0..batch,
@@ -235,23 +319,29 @@ fn split(len: usize, parts: usize, align: usize) -> Vec<Range<usize>> {
         .collect()
 }
 
-/// `c = a · b (+ bias)` for every batch element, shared over the `threads` threads of candle's CPU
-/// pool ([`pool_threads`]); `bias` (n values) is added to every row in the store of the last depth
-/// block, so it costs no pass of its own over `c` and rounds as adding it to the product would.
+/// `c = a · b (+ bias)` for every batch element with `isa`'s kernel, shared over the `threads`
+/// threads of candle's CPU pool ([`pool_threads`]); `bias` (n values) is added to every row in the
+/// store of the last depth block, so it costs no pass of its own over `c` and rounds as adding it
+/// to the product would.
 ///
-/// Checks that the views and the bias stay inside their slices and that the CPU has AVX-512F, so the
+/// Checks that the views and the bias stay inside their slices and that the CPU runs `isa`, so the
 /// unchecked loads below are sound.
 pub fn gemm(
+    isa: Isa,
     dims: Dims,
     a: MatRef,
     b: MatRef,
     bias: Option<&[f32]>,
     threads: usize,
 ) -> Result<Vec<f32>, GemmError> {
-    product(dims, a, BSource::View(b), bias, threads)
+    match isa {
+        Isa::Avx512 => product::<avx512::Avx512>(dims, a, BSource::View(b), bias, threads),
+        Isa::Avx2 => product::<avx2::Avx2>(dims, a, BSource::View(b), bias, threads),
+    }
 }
 
-/// `c = a · b (+ bias)` as [`gemm`], with `b` packed in advance ([`PackedB::new`]): the product only
+/// `c = a · b (+ bias)` as [`gemm`], with `b` packed in advance ([`PackedB::new`], whose kernel runs
+/// the product): the product only
 /// reads its blocks, and prefetches the next one into L2 while it uses the current one. `dims.k`
 /// and `dims.n` must be `b`'s and `dims.batch` 1.
 pub fn gemm_packed(
@@ -269,7 +359,10 @@ pub fn gemm_packed(
             got_k: dims.k,
         });
     }
-    product(dims, a, BSource::Packed(b), bias, threads)
+    match b.isa {
+        Isa::Avx512 => product::<avx512::Avx512>(dims, a, BSource::Packed(b), bias, threads),
+        Isa::Avx2 => product::<avx2::Avx2>(dims, a, BSource::Packed(b), bias, threads),
+    }
 }
 
 /// The operand B of a product: a strided view packed block by block as the product goes, or packed
@@ -280,14 +373,22 @@ enum BSource<'a> {
     Packed(&'a PackedB),
 }
 
-fn product(
+/// [`gemm`] and [`gemm_packed`] with the kernel `K` (a [`PackedB`] in `b` is packed for it).
+fn product<K: Kernel>(
     dims: Dims,
     a: MatRef,
     b: BSource,
     bias: Option<&[f32]>,
     threads: usize,
 ) -> Result<Vec<f32>, GemmError> {
-    require_avx512()?;
+    K::ISA.require()?;
+    if let BSource::Packed(packed) = b
+        && packed.isa != K::ISA
+    {
+        return Err(GemmError::Unsupported {
+            reason: "a weight packed for one kernel cannot run on another",
+        });
+    }
     a.check_bounds("a", dims.batch, dims.m, dims.k)?;
     if let BSource::View(b) = b {
         b.check_bounds("b", dims.batch, dims.k, dims.n)?;
@@ -314,17 +415,17 @@ fn product(
     // Not zeroed first: the first depth block's store writes every element (the parts cover the
     // output), and a zeroing pass over a fresh output cost 2 % of the 3B prefix.
     let mut c: Vec<f32> = Vec::with_capacity(len);
-    let parts = plan(dims, threads);
+    let parts = plan(K::ISA, dims, threads);
     let out = OutPtr(c.as_mut_ptr());
-    if !shares_a(dims, &b, &parts) {
+    if !shares_a::<K>(dims, &b, &parts) {
         // SAFETY: `c` has room for batch·m·n elements and outlives the call; the parts from `plan`
-        // are disjoint; the views were bounds-checked above and AVX-512F was detected.
+        // are disjoint; the views were bounds-checked above and the CPU runs K (checked above).
         run_tasks(parts.len(), |i| unsafe {
-            run_part(dims, &a, &b, bias, None, out, &parts[i])
+            run_part::<K>(dims, &a, &b, bias, None, out, &parts[i])
         });
     } else {
         // SAFETY: as above.
-        unsafe { run_parts_sharing_a(dims, &a, &b, bias, out, &parts) };
+        unsafe { run_parts_sharing_a::<K>(dims, &a, &b, bias, out, &parts) };
     }
     // SAFETY: the parts cover all batch·m·n elements (`plan`), and `run_part` writes each of them
     // (the store of depth block 0 does not read the tile) before any is read.
@@ -336,7 +437,7 @@ fn product(
 ///
 /// # Safety
 /// As [`run_part`] for each of `parts`, which are disjoint and all have every row of A.
-unsafe fn run_parts_sharing_a(
+unsafe fn run_parts_sharing_a<K: Kernel>(
     dims: Dims,
     a: &MatRef,
     b: &BSource,
@@ -345,17 +446,17 @@ unsafe fn run_parts_sharing_a(
     parts: &[Part],
 ) {
     let run_shared = |buf: &mut AlignedBuf| {
-        let packed = buf.get(packed_a_len(dims));
-        // SAFETY: AVX-512F is present and `a` in bounds (caller); `packed` has the length
+        let packed = buf.get(packed_a_len::<K>(dims));
+        // SAFETY: the CPU runs K and `a` is in bounds (caller); `packed` has the length
         // `pack_a_shared` needs.
-        unsafe { pack_a_shared(dims, a, packed) };
+        unsafe { pack_a_shared::<K>(dims, a, packed) };
         let packed = &*packed;
         // SAFETY: the caller's invariants, and `packed` holds all of A, packed by `pack_a_shared`.
         run_tasks(parts.len(), |i| unsafe {
-            run_part(dims, a, b, bias, Some(packed), out, &parts[i])
+            run_part::<K>(dims, a, b, bias, Some(packed), out, &parts[i])
         });
     };
-    if packed_a_len(dims) <= SHARED_A_KEEP {
+    if packed_a_len::<K>(dims) <= SHARED_A_KEEP {
         SHARED_A.with_borrow_mut(run_shared);
     } else {
         run_shared(&mut AlignedBuf::new());
@@ -366,40 +467,43 @@ unsafe fn run_parts_sharing_a(
 /// for each of its column blocks: worth it when several parts (or column blocks) share A's rows.
 /// Each part would otherwise pack all of A again, which for the vision tower's products is more
 /// packing than the weight itself.
-fn shares_a(dims: Dims, b: &BSource, parts: &[Part]) -> bool {
+fn shares_a<K: Kernel>(dims: Dims, b: &BSource, parts: &[Part]) -> bool {
     let whole_rows = parts
         .iter()
         .all(|p| p.rows == (0..dims.m) && p.batches == (0..dims.batch));
-    let packings: usize = parts.iter().map(|p| p.cols.len().div_ceil(b.block_cols())).sum();
+    let packings: usize = parts
+        .iter()
+        .map(|p| p.cols.len().div_ceil(b.block_cols::<K>()))
+        .sum();
     whole_rows && packings > 1
 }
 
 /// Rows of A padded to whole micro-panels.
-fn padded_rows(m: usize) -> usize {
-    m.div_ceil(MR) * MR
+fn padded_rows<K: Kernel>(m: usize) -> usize {
+    m.div_ceil(K::MR) * K::MR
 }
 
 /// The length of A packed whole: every batch element's rows, padded to MR, at every depth.
-fn packed_a_len(dims: Dims) -> usize {
-    dims.batch * padded_rows(dims.m) * dims.k
+fn packed_a_len<K: Kernel>(dims: Dims) -> usize {
+    dims.batch * padded_rows::<K>(dims.m) * dims.k
 }
 
 /// Where A's depth block starting at `pc` of batch element `t` begins in the whole packing: the
 /// blocks are laid out one after the other, each `padded_rows(m) × kc` in MR-row panels, so row
 /// panel `i / MR` of that block starts `i · kc` further on.
-fn packed_a_block(dims: Dims, t: usize, pc: usize) -> usize {
-    padded_rows(dims.m) * (t * dims.k + pc)
+fn packed_a_block<K: Kernel>(dims: Dims, t: usize, pc: usize) -> usize {
+    padded_rows::<K>(dims.m) * (t * dims.k + pc)
 }
 
 /// Packs all of A into `dst` (length [`packed_a_len`]) in the layout of [`packed_a_block`], in tasks
 /// of MC rows by one depth block shared over candle's CPU pool.
 ///
 /// # Safety
-/// The CPU supports AVX-512F, `a` was bounds-checked for `dims`, and `dst` has length
+/// The CPU runs K, `a` was bounds-checked for `dims`, and `dst` has length
 /// [`packed_a_len`]`(dims)`.
-unsafe fn pack_a_shared(dims: Dims, a: &MatRef, dst: &mut [f32]) {
+unsafe fn pack_a_shared<K: Kernel>(dims: Dims, a: &MatRef, dst: &mut [f32]) {
     let Dims { batch, m, k, .. } = dims;
-    let (row_blocks, depth_blocks) = (m.div_ceil(MC), k.div_ceil(KC));
+    let (row_blocks, depth_blocks) = (m.div_ceil(K::MC), k.div_ceil(KC));
     let tasks = batch * depth_blocks * row_blocks;
     let out = OutPtr(dst.as_mut_ptr());
     let run = |task: usize| {
@@ -407,15 +511,16 @@ unsafe fn pack_a_shared(dims: Dims, a: &MatRef, dst: &mut [f32]) {
             task / (depth_blocks * row_blocks),
             task % (depth_blocks * row_blocks),
         );
-        let (pc, ic) = (rest / row_blocks * KC, rest % row_blocks * MC);
-        let (kc, mc) = (KC.min(k - pc), MC.min(m - ic));
-        let start = packed_a_block(dims, t, pc) + ic * kc;
+        let (pc, ic) = (rest / row_blocks * KC, rest % row_blocks * K::MC);
+        let (kc, mc) = (KC.min(k - pc), K::MC.min(m - ic));
+        let start = packed_a_block::<K>(dims, t, pc) + ic * kc;
         // SAFETY: the tasks' ranges are disjoint (distinct blocks, or distinct rows of one block) and
         // end inside `dst`: the block holds padded_rows(m)·kc values and ic + mc.div_ceil(MR)·MR ≤
-        // padded_rows(m). AVX-512F is present and `a` is in bounds (caller).
+        // padded_rows(m). The CPU runs K and `a` is in bounds (caller).
         unsafe {
-            let panels = std::slice::from_raw_parts_mut(out.get().add(start), mc.div_ceil(MR) * MR * kc);
-            pack_a(panels, a, a.offset + t * a.batch_stride, ic, mc, pc, kc);
+            let panels =
+                std::slice::from_raw_parts_mut(out.get().add(start), mc.div_ceil(K::MR) * K::MR * kc);
+            pack_a::<K>(panels, a, a.offset + t * a.batch_stride, ic, mc, pc, kc);
         }
     };
     run_tasks(tasks, run);
@@ -460,13 +565,13 @@ impl AlignedBuf {
 /// `packed_a` holds all of A already.
 ///
 /// # Safety
-/// - the CPU supports AVX-512F;
+/// - the CPU runs K, and a [`PackedB`] in `b` was packed for K;
 /// - `a` and `b` were bounds-checked for `dims` (every element they address is inside the slice),
 ///   and `bias`, if any, holds at least `dims.n` values;
 /// - `packed_a`, if any, is A packed by [`pack_a_shared`] for `dims`;
 /// - `c` points to `dims.batch · dims.m · dims.n` writable f32 (row-major `(batch, m, n)`), and no
 ///   other thread reads or writes the elements of `part` while this runs.
-unsafe fn run_part(
+unsafe fn run_part<K: Kernel>(
     dims: Dims,
     a: &MatRef,
     b: &BSource,
@@ -476,17 +581,18 @@ unsafe fn run_part(
     part: &Part,
 ) {
     let Dims { m, k, n, .. } = dims;
-    let block_cols = b.block_cols();
+    let (mr_max, nr_max) = (K::MR, K::NR);
+    let block_cols = b.block_cols::<K>();
     PACK.with_borrow_mut(|(abuf, bbuf)| {
         let kc_max = k.min(KC);
         let a_len = if packed_a.is_some() {
             0
         } else {
-            MC.min(part.rows.len()).div_ceil(MR) * MR * kc_max
+            K::MC.min(part.rows.len()).div_ceil(mr_max) * mr_max * kc_max
         };
         let a_own = abuf.get(a_len);
         let b_len = match b {
-            BSource::View(_) => block_cols.min(part.cols.len()).div_ceil(NR) * NR * kc_max,
+            BSource::View(_) => block_cols.min(part.cols.len()).div_ceil(nr_max) * nr_max * kc_max,
             BSource::Packed(_) => 0,
         };
         let b_own = bbuf.get(b_len);
@@ -507,8 +613,10 @@ unsafe fn run_part(
                 let kc = KC.min(k - pc);
                 let (b_block, next): (&[f32], &[f32]) = match b {
                     BSource::View(view) => {
-                        // SAFETY: AVX-512F is present and the view in bounds (caller).
-                        unsafe { pack_b(b_own, view, view.offset + t * view.batch_stride, pc, kc, jc, nc) };
+                        // SAFETY: the CPU runs K and the view is in bounds (caller).
+                        unsafe {
+                            pack_b::<K>(b_own, view, view.offset + t * view.batch_stride, pc, kc, jc, nc)
+                        };
                         (&*b_own, &[])
                     }
                     BSource::Packed(packed) => {
@@ -519,64 +627,78 @@ unsafe fn run_part(
                     }
                 };
                 // Each micro-kernel call prefetches one line per 8 depths of the next block, so
-                // the block is in L2 by the time the calls on this one are done, given 16 or more
-                // A panels (192 rows: the LLM's prompt of three views has 226).
+                // the block is in L2 by the time the calls on this one are done, given NC / NR
+                // or more A panels (AVX-512: 16 panels, 192 rows; the LLM's prompt of three views
+                // has 226).
                 let pf_step = kc.div_ceil(8) * 16;
                 let mut pf = 0;
-                for ic in part.rows.clone().step_by(MC) {
-                    let mc = MC.min(part.rows.end - ic);
+                for ic in part.rows.clone().step_by(K::MC) {
+                    let mc = K::MC.min(part.rows.end - ic);
                     // The rows ic.. of this depth block, packed, whichever buffer holds them.
                     let a_block = match packed_a {
-                        Some(all) => &all[packed_a_block(dims, t, pc) + ic * kc..],
+                        Some(all) => &all[packed_a_block::<K>(dims, t, pc) + ic * kc..],
                         None => {
-                            // SAFETY: AVX-512F is present and `a` in bounds (caller).
-                            unsafe { pack_a(a_own, a, a_base, ic, mc, pc, kc) };
+                            // SAFETY: the CPU runs K and `a` is in bounds (caller).
+                            unsafe { pack_a::<K>(a_own, a, a_base, ic, mc, pc, kc) };
                             &*a_own
                         }
                     };
-                    // The A micro-panel (MR × KC, 12 KiB) stays in L1 while the B micro-panels
-                    // of the block stream from L2 past it.
-                    for ir in (0..mc).step_by(MR) {
-                        let mr = MR.min(mc - ir);
-                        let a_panel = &a_block[ir * kc..(ir + MR) * kc];
-                        for jr in (0..nc).step_by(NR) {
-                            let nr = NR.min(nc - jr);
-                            let b_panel = &b_block[jr * kc..(jr + NR) * kc];
-                            let tile = c_batch + (ic + ir) * n + jc + jr;
-                            // The bias is added once, by the last depth block's store, after the
-                            // partial sums: the same rounding as adding it to the product.
-                            let tile_bias = match bias {
-                                Some(bias) if pc + kc == k => bias[jc + jr..].as_ptr(),
-                                _ => std::ptr::null(),
-                            };
-                            // Past the next block (or without one) the kernel prefetches its own
-                            // B panel, which is in L2 already.
-                            let prefetch = if pf < next.len() {
-                                next[pf..].as_ptr()
-                            } else {
-                                b_panel.as_ptr()
-                            };
-                            pf += pf_step;
-                            // SAFETY: AVX-512F is present (caller); the panels hold kc·MR and
-                            // kc·NR elements (sliced just above); ic + ir + mr ≤ m and
-                            // jc + jr + nr ≤ n, so the tile's mr rows of nr elements (row
-                            // stride n) lie inside row-major c and its nr bias values inside
-                            // the bias (n values, caller); the tile is inside this part, which
-                            // no other thread touches (caller); `prefetch` is null or inside
-                            // `next`, and only prefetched.
-                            unsafe {
-                                micro_kernel(
-                                    kc,
-                                    a_panel.as_ptr(),
-                                    b_panel.as_ptr(),
-                                    c.get().add(tile),
-                                    n,
-                                    mr,
-                                    nr,
-                                    pc > 0,
-                                    tile_bias,
-                                    prefetch,
-                                )
+                    let mut tile = |ir: usize, jr: usize| {
+                        let mr = mr_max.min(mc - ir);
+                        let a_panel = &a_block[ir * kc..(ir + mr_max) * kc];
+                        let nr = nr_max.min(nc - jr);
+                        let b_panel = &b_block[jr * kc..(jr + nr_max) * kc];
+                        let tile = c_batch + (ic + ir) * n + jc + jr;
+                        // The bias is added once, by the last depth block's store, after the
+                        // partial sums: the same rounding as adding it to the product.
+                        let tile_bias = match bias {
+                            Some(bias) if pc + kc == k => bias[jc + jr..].as_ptr(),
+                            _ => std::ptr::null(),
+                        };
+                        // Past the next block (or without one) the kernel prefetches its own
+                        // B panel, which is in L2 already.
+                        let prefetch = if pf < next.len() {
+                            next[pf..].as_ptr()
+                        } else {
+                            b_panel.as_ptr()
+                        };
+                        pf += pf_step;
+                        // SAFETY: the CPU runs K (caller); the panels hold kc·MR and kc·NR
+                        // elements (sliced just above); ic + ir + mr ≤ m and jc + jr + nr ≤ n,
+                        // so the tile's mr rows of nr elements (row stride n) lie inside
+                        // row-major c and its nr bias values inside the bias (n values,
+                        // caller); the tile is inside this part, which no other thread touches
+                        // (caller); `prefetch` is inside `next` or the B panel, and only
+                        // prefetched.
+                        unsafe {
+                            K::micro_kernel(
+                                kc,
+                                a_panel.as_ptr(),
+                                b_panel.as_ptr(),
+                                c.get().add(tile),
+                                n,
+                                mr,
+                                nr,
+                                pc > 0,
+                                tile_bias,
+                                prefetch,
+                            )
+                        }
+                    };
+                    if K::B_PANEL_IN_L1 {
+                        // The B micro-panel (KC × NR) stays in L1 while the A micro-panels of
+                        // the block stream from L2 past it.
+                        for jr in (0..nc).step_by(nr_max) {
+                            for ir in (0..mc).step_by(mr_max) {
+                                tile(ir, jr);
+                            }
+                        }
+                    } else {
+                        // The A micro-panel (MR × KC) stays in L1 while the B micro-panels of
+                        // the block stream from L2 past it.
+                        for ir in (0..mc).step_by(mr_max) {
+                            for jr in (0..nc).step_by(nr_max) {
+                                tile(ir, jr);
                             }
                         }
                     }
@@ -587,11 +709,11 @@ unsafe fn run_part(
 }
 
 impl BSource<'_> {
-    /// Columns of one B block.
-    fn block_cols(&self) -> usize {
+    /// Columns of one B block for the kernel K.
+    fn block_cols<K: Kernel>(&self) -> usize {
         match self {
-            BSource::View(_) => NC,
-            BSource::Packed(_) => NC_PACKED,
+            BSource::View(_) => K::NC,
+            BSource::Packed(_) => K::NC_PACKED,
         }
     }
 }
@@ -599,21 +721,31 @@ impl BSource<'_> {
 /// A `(k × n)` operand B packed once, for every product it takes part in: a linear layer's weight
 /// at inference (`B = Wᵀ`). The layout is that of the blocks [`gemm`] packs as it goes, all of them
 /// one after the other: depth block `pc` starts at `pc · n_pad`, and in it the NR-column panel `r`
-/// (NR values for each of the block's `kc` depths) at `r · NR · kc`. Any NR-aligned range of
-/// columns of a depth block is then one contiguous run.
+/// (NR values for each of the block's `kc` depths) at `r · NR · kc`, NR being the tile width of
+/// the kernel it is packed for. Any NR-aligned range of columns of a depth block is then one
+/// contiguous run.
 #[derive(Debug, Clone)]
 pub struct PackedB {
     data: Vec<f32>,
     k: usize,
     n: usize,
+    isa: Isa,
 }
 
 impl PackedB {
-    /// Packs `b` (one `(k × n)` matrix, any strides), sharing the work over candle's CPU pool.
-    pub fn new(b: MatRef, k: usize, n: usize) -> Result<Self, GemmError> {
-        require_avx512()?;
+    /// Packs `b` (one `(k × n)` matrix, any strides) for `isa`'s kernel, sharing the work over
+    /// candle's CPU pool.
+    pub fn new(isa: Isa, b: MatRef, k: usize, n: usize) -> Result<Self, GemmError> {
+        match isa {
+            Isa::Avx512 => Self::pack::<avx512::Avx512>(b, k, n),
+            Isa::Avx2 => Self::pack::<avx2::Avx2>(b, k, n),
+        }
+    }
+
+    fn pack<K: Kernel>(b: MatRef, k: usize, n: usize) -> Result<Self, GemmError> {
+        K::ISA.require()?;
         b.check_bounds("b", 1, k, n)?;
-        let n_pad = n.div_ceil(NR) * NR;
+        let n_pad = n.div_ceil(K::NR) * K::NR;
         let mut data = vec![0f32; n_pad * k];
         let out = OutPtr(data.as_mut_ptr());
         let depth_blocks = k.div_ceil(KC);
@@ -621,13 +753,23 @@ impl PackedB {
             let pc = i * KC;
             let kc = KC.min(k - pc);
             // SAFETY: the depth blocks are disjoint ranges of `data` (n_pad·kc values from
-            // pc·n_pad); AVX-512F is present and `b` in bounds (checked above).
+            // pc·n_pad); the CPU runs K and `b` is in bounds (checked above).
             unsafe {
                 let block = std::slice::from_raw_parts_mut(out.get().add(pc * n_pad), n_pad * kc);
-                pack_b(block, &b, b.offset, pc, kc, 0, n);
+                pack_b::<K>(block, &b, b.offset, pc, kc, 0, n);
             }
         });
-        Ok(Self { data, k, n })
+        Ok(Self {
+            data,
+            k,
+            n,
+            isa: K::ISA,
+        })
+    }
+
+    /// The kernel it is packed for (the one its products run).
+    pub fn isa(&self) -> Isa {
+        self.isa
     }
 
     /// The depth of B (rows).
@@ -642,45 +784,62 @@ impl PackedB {
 
     /// The panels of depth block `pc` for columns `jc..jc + nc` (`jc` a multiple of NR).
     fn block(&self, pc: usize, jc: usize, nc: usize) -> &[f32] {
+        let nr = self.isa.tile().1;
         let kc = KC.min(self.k - pc);
-        let start = pc * self.n.div_ceil(NR) * NR + jc * kc;
-        &self.data[start..start + nc.div_ceil(NR) * NR * kc]
+        let start = pc * self.n.div_ceil(nr) * nr + jc * kc;
+        &self.data[start..start + nc.div_ceil(nr) * nr * kc]
     }
 }
 
 /// Packs rows `i0..i0 + mc`, depth `p0..p0 + kc` of A into MR-row panels: panel `r` holds, for
 /// each depth `p`, the MR values `a[i0 + r·MR + i][p0 + p]`, zero past the last row.
-#[target_feature(enable = "avx512f")]
-fn pack_a(dst: &mut [f32], a: &MatRef, base: usize, i0: usize, mc: usize, p0: usize, kc: usize) {
-    for (r, panel) in dst.chunks_exact_mut(MR * kc).take(mc.div_ceil(MR)).enumerate() {
-        let row0 = i0 + r * MR;
-        let rows = MR.min(mc - r * MR);
+///
+/// # Safety
+/// The CPU runs K.
+unsafe fn pack_a<K: Kernel>(
+    dst: &mut [f32],
+    a: &MatRef,
+    base: usize,
+    i0: usize,
+    mc: usize,
+    p0: usize,
+    kc: usize,
+) {
+    let mr_max = K::MR;
+    for (r, panel) in dst
+        .chunks_exact_mut(mr_max * kc)
+        .take(mc.div_ceil(mr_max))
+        .enumerate()
+    {
+        let row0 = i0 + r * mr_max;
+        let rows = mr_max.min(mc - r * mr_max);
         if a.col_stride == 1 {
             // Row-major A (activations): each row is a run of kc contiguous values; transposing
-            // 16 × 16 blocks in registers writes the zero rows past `rows` too.
+            // LANES × LANES blocks in registers writes the zero rows past `rows` too.
             let mut runs: [&[f32]; 16] = [&[]; 16];
             for (i, run) in runs.iter_mut().enumerate().take(rows) {
                 let start = base + (row0 + i) * a.row_stride + p0;
                 *run = &a.data[start..start + kc];
             }
-            transpose_into(&runs[..rows], kc, panel, MR, MR);
+            // SAFETY: the CPU runs K (caller).
+            unsafe { K::transpose_into(&runs[..rows], kc, panel, mr_max, mr_max) };
             continue;
-        } else if a.row_stride == 1 && rows == MR {
+        } else if a.row_stride == 1 && rows == mr_max {
             // Column-major A (a transposed activation): each depth is MR contiguous values.
             for p in 0..kc {
                 let start = base + (p0 + p) * a.col_stride + row0;
-                panel[p * MR..(p + 1) * MR].copy_from_slice(&a.data[start..start + MR]);
+                panel[p * mr_max..(p + 1) * mr_max].copy_from_slice(&a.data[start..start + mr_max]);
             }
         } else {
             for p in 0..kc {
                 for i in 0..rows {
-                    panel[p * MR + i] = a.at(base, row0 + i, p0 + p);
+                    panel[p * mr_max + i] = a.at(base, row0 + i, p0 + p);
                 }
             }
         }
-        if rows < MR {
+        if rows < mr_max {
             for p in 0..kc {
-                panel[p * MR + rows..(p + 1) * MR].fill(0.0);
+                panel[p * mr_max + rows..(p + 1) * mr_max].fill(0.0);
             }
         }
     }
@@ -688,270 +847,57 @@ fn pack_a(dst: &mut [f32], a: &MatRef, base: usize, i0: usize, mc: usize, p0: us
 
 /// Packs depth `p0..p0 + kc`, columns `j0..j0 + nc` of B into NR-column panels: panel `r` holds,
 /// for each depth `p`, the NR values `b[p0 + p][j0 + r·NR + j]`, zero past the last column.
-#[target_feature(enable = "avx512f")]
-fn pack_b(dst: &mut [f32], b: &MatRef, base: usize, p0: usize, kc: usize, j0: usize, nc: usize) {
-    for (r, panel) in dst.chunks_exact_mut(NR * kc).take(nc.div_ceil(NR)).enumerate() {
-        let col0 = j0 + r * NR;
-        let cols = NR.min(nc - r * NR);
+///
+/// # Safety
+/// The CPU runs K.
+unsafe fn pack_b<K: Kernel>(
+    dst: &mut [f32],
+    b: &MatRef,
+    base: usize,
+    p0: usize,
+    kc: usize,
+    j0: usize,
+    nc: usize,
+) {
+    let (nr_max, lanes) = (K::NR, K::LANES);
+    for (r, panel) in dst
+        .chunks_exact_mut(nr_max * kc)
+        .take(nc.div_ceil(nr_max))
+        .enumerate()
+    {
+        let col0 = j0 + r * nr_max;
+        let cols = nr_max.min(nc - r * nr_max);
         if b.col_stride == 1 {
             // Row-major B: each depth is a run of contiguous values.
             for p in 0..kc {
                 let start = base + (p0 + p) * b.row_stride + col0;
-                panel[p * NR..p * NR + cols].copy_from_slice(&b.data[start..start + cols]);
+                panel[p * nr_max..p * nr_max + cols].copy_from_slice(&b.data[start..start + cols]);
             }
         } else if b.row_stride == 1 {
             // B = Wᵀ of a row-major weight W (out, in): column j of B is row j of W, a contiguous
-            // run; each 16-column half of the panel is a 16 × 16 block transposition (zero
-            // columns past `cols` included).
-            for half in 0..2 {
+            // run; each LANES-column part of the panel is a LANES × LANES block transposition
+            // (zero columns past `cols` included).
+            for first in (0..nr_max).step_by(lanes) {
                 let mut runs: [&[f32]; 16] = [&[]; 16];
-                let first = half * 16;
-                let count = cols.saturating_sub(first).min(16);
+                let count = cols.saturating_sub(first).min(lanes);
                 for (j, run) in runs.iter_mut().enumerate().take(count) {
                     let start = base + (col0 + first + j) * b.col_stride + p0;
                     *run = &b.data[start..start + kc];
                 }
-                transpose_into(&runs[..count], kc, &mut panel[first..], NR, 16);
+                // SAFETY: the CPU runs K (caller).
+                unsafe { K::transpose_into(&runs[..count], kc, &mut panel[first..], nr_max, lanes) };
             }
             continue;
         } else {
             for p in 0..kc {
                 for j in 0..cols {
-                    panel[p * NR + j] = b.at(base, p0 + p, col0 + j);
+                    panel[p * nr_max + j] = b.at(base, p0 + p, col0 + j);
                 }
             }
         }
-        if cols < NR {
+        if cols < nr_max {
             for p in 0..kc {
-                panel[p * NR + cols..(p + 1) * NR].fill(0.0);
-            }
-        }
-    }
-}
-
-/// Writes the transposition of up to 16 contiguous runs of `depth` values: `dst[p·ld + i] =
-/// runs[i][p]` for `p < depth` and `i < width`, with zeros in the lanes past `runs.len()`.
-/// Works in 16 × 16 blocks in registers; the last, shorter block uses masked loads.
-#[target_feature(enable = "avx512f")]
-fn transpose_into(runs: &[&[f32]], depth: usize, dst: &mut [f32], ld: usize, width: usize) {
-    debug_assert!(runs.len() <= 16 && width <= 16 && runs.iter().all(|r| r.len() == depth));
-    let store = lanes(width);
-    for p0 in (0..depth).step_by(16) {
-        let len = 16.min(depth - p0);
-        let load = lanes(len);
-        let mut block = [_mm512_setzero_ps(); 16];
-        for (v, run) in block.iter_mut().zip(runs) {
-            let src = &run[p0..p0 + len];
-            // SAFETY: the mask enables only the first `len` lanes, all inside `src`.
-            *v = unsafe { _mm512_maskz_loadu_ps(load, src.as_ptr()) };
-        }
-        transpose16(&mut block);
-        for (q, v) in block.iter().enumerate().take(len) {
-            let row = &mut dst[(p0 + q) * ld..(p0 + q) * ld + width];
-            // SAFETY: the mask enables only the first `width` lanes, all inside `row`.
-            unsafe { _mm512_mask_storeu_ps(row.as_mut_ptr(), store, *v) };
-        }
-    }
-}
-
-/// Transposes a 16 × 16 block held as 16 row vectors, in 4 shuffle stages: pairs of rows
-/// interleaved, then 2 × 2 blocks, then 128-bit lanes twice.
-#[target_feature(enable = "avx512f")]
-fn transpose16(r: &mut [__m512; 16]) {
-    let mut t = [_mm512_setzero_ps(); 16];
-    for i in 0..8 {
-        t[2 * i] = _mm512_unpacklo_ps(r[2 * i], r[2 * i + 1]);
-        t[2 * i + 1] = _mm512_unpackhi_ps(r[2 * i], r[2 * i + 1]);
-    }
-    for base in [0, 4, 8, 12] {
-        r[base] = _mm512_shuffle_ps::<0x44>(t[base], t[base + 2]);
-        r[base + 1] = _mm512_shuffle_ps::<0xEE>(t[base], t[base + 2]);
-        r[base + 2] = _mm512_shuffle_ps::<0x44>(t[base + 1], t[base + 3]);
-        r[base + 3] = _mm512_shuffle_ps::<0xEE>(t[base + 1], t[base + 3]);
-    }
-    for half in [0, 8] {
-        for j in 0..4 {
-            t[half + j] = _mm512_shuffle_f32x4::<0x88>(r[half + j], r[half + j + 4]);
-            t[half + 4 + j] = _mm512_shuffle_f32x4::<0xDD>(r[half + j], r[half + j + 4]);
-        }
-    }
-    for j in 0..8 {
-        r[j] = _mm512_shuffle_f32x4::<0x88>(t[j], t[j + 8]);
-        r[j + 8] = _mm512_shuffle_f32x4::<0xDD>(t[j], t[j + 8]);
-    }
-}
-
-/// The lane mask selecting the first `count` (≤ 16) lanes.
-#[inline]
-fn lanes(count: usize) -> __mmask16 {
-    if count >= 16 {
-        u16::MAX
-    } else {
-        (1u16 << count) - 1
-    }
-}
-
-/// One depth of the 12 × 32 tile in assembly: the two B vectors, then two FMAs per row whose A
-/// value is an embedded broadcast (`{1to16}`) at byte `$a + 4 · row` of the A panel. `$a` and `$b`
-/// are the depth's byte offsets into the panels.
-#[rustfmt::skip]
-macro_rules! depth {
-    ($a:literal, $b:literal) => {
-        concat!(
-            "vmovups zmm24, [{b} + ", $b, "]\n",
-            "vmovups zmm25, [{b} + ", $b, " + 64]\n",
-            row!(0, 1, $a, 0), row!(2, 3, $a, 4), row!(4, 5, $a, 8), row!(6, 7, $a, 12),
-            row!(8, 9, $a, 16), row!(10, 11, $a, 20), row!(12, 13, $a, 24), row!(14, 15, $a, 28),
-            row!(16, 17, $a, 32), row!(18, 19, $a, 36), row!(20, 21, $a, 40), row!(22, 23, $a, 44),
-        )
-    };
-}
-
-/// A row's two FMAs of [`depth!`]: accumulators `zmm$lo`, `zmm$hi` += A[row] · (zmm24, zmm25).
-#[rustfmt::skip]
-macro_rules! row {
-    ($lo:literal, $hi:literal, $a:literal, $i:literal) => {
-        concat!(
-            "vfmadd231ps zmm", $lo, ", zmm24, dword ptr [{a} + ", $a, " + ", $i, "]{{1to16}}\n",
-            "vfmadd231ps zmm", $hi, ", zmm25, dword ptr [{a} + ", $a, " + ", $i, "]{{1to16}}\n",
-        )
-    };
-}
-
-/// The micro-kernel's depth loop: rounds of 8 depths with one prefetch each, then the remaining
-/// depths one by one. It is assembly so that each A value is an embedded broadcast of its FMAs:
-/// a depth is then 26 fused micro-ops, where the compiler's separate broadcast loads made it 38.
-/// With every operand in L1 that took the tile from ~100 to ~115 GFLOP/s on one core here, and
-/// the prefix's products 5-18 % faster. The sums are the same FMAs in the same order as a loop
-/// of `_mm512_fmadd_ps`.
-///
-/// # Safety
-/// AVX-512F is present; `a` holds `kc · MR` and `b` `kc · NR` readable f32. `prefetch` is only
-/// prefetched (any address).
-#[target_feature(enable = "avx512f")]
-unsafe fn depth_loop(kc: usize, a: *const f32, b: *const f32, prefetch: *const f32) -> [[__m512; 2]; MR] {
-    const { assert!(MR == 12 && NR == 32, "depth! is written for 12 × 32 tiles") };
-    let mut acc: [[__m512; 2]; MR] = [[_mm512_setzero_ps(); 2]; MR];
-    // SAFETY: round r reads depths 8r..8r + 8 ≤ kc and the tail the depths 8·(kc / 8)..kc, inside
-    // the panels (caller); it writes only the declared registers.
-    unsafe {
-        std::arch::asm!(
-            "test {rounds}, {rounds}",
-            "jz 3f",
-            "2:",
-            "prefetcht1 [{pf}]",
-            depth!(0, 0),
-            depth!(48, 128),
-            depth!(96, 256),
-            depth!(144, 384),
-            depth!(192, 512),
-            depth!(240, 640),
-            depth!(288, 768),
-            depth!(336, 896),
-            "add {pf}, 64",
-            "add {a}, 384",
-            "add {b}, 1024",
-            "dec {rounds}",
-            "jnz 2b",
-            "3:",
-            "test {rest}, {rest}",
-            "jz 5f",
-            "4:",
-            depth!(0, 0),
-            "add {a}, 48",
-            "add {b}, 128",
-            "dec {rest}",
-            "jnz 4b",
-            "5:",
-            a = inout(reg) a => _,
-            b = inout(reg) b => _,
-            pf = inout(reg) prefetch => _,
-            rounds = inout(reg) kc / 8 => _,
-            rest = inout(reg) kc % 8 => _,
-            inout("zmm0") acc[0][0], inout("zmm1") acc[0][1],
-            inout("zmm2") acc[1][0], inout("zmm3") acc[1][1],
-            inout("zmm4") acc[2][0], inout("zmm5") acc[2][1],
-            inout("zmm6") acc[3][0], inout("zmm7") acc[3][1],
-            inout("zmm8") acc[4][0], inout("zmm9") acc[4][1],
-            inout("zmm10") acc[5][0], inout("zmm11") acc[5][1],
-            inout("zmm12") acc[6][0], inout("zmm13") acc[6][1],
-            inout("zmm14") acc[7][0], inout("zmm15") acc[7][1],
-            inout("zmm16") acc[8][0], inout("zmm17") acc[8][1],
-            inout("zmm18") acc[9][0], inout("zmm19") acc[9][1],
-            inout("zmm20") acc[10][0], inout("zmm21") acc[10][1],
-            inout("zmm22") acc[11][0], inout("zmm23") acc[11][1],
-            out("zmm24") _, out("zmm25") _,
-            options(nostack, readonly),
-        );
-    }
-    acc
-}
-
-/// `C[mr × nr] = Ã · B̃` (or `+=` when `accumulate`), then `+ bias` if given, for one MR × NR tile.
-///
-/// # Safety
-/// - the CPU supports AVX-512F;
-/// - `a` points to `kc · MR` readable f32 (an A panel) and `b` to `kc · NR` readable f32 (a B panel);
-/// - `bias` is null or points to `nr` readable f32 (the tile's columns of the bias);
-/// - `mr ≤ MR`, `nr ≤ NR`, and `c` points to `mr` rows of `nr` writable f32 with row stride `ldc`
-///   that no other thread accesses during the call.
-///
-/// `prefetch` is where to start pulling `kc / 8` lines (of some later B block) into L2, one every 8
-/// depths; any address will do, as a prefetch never faults.
-#[target_feature(enable = "avx512f")]
-#[allow(clippy::too_many_arguments)]
-unsafe fn micro_kernel(
-    kc: usize,
-    a: *const f32,
-    b: *const f32,
-    c: *mut f32,
-    ldc: usize,
-    mr: usize,
-    nr: usize,
-    accumulate: bool,
-    bias: *const f32,
-    prefetch: *const f32,
-) {
-    // Start pulling the C tile towards L1 now: it is read (when accumulating) and written only after
-    // the kc-long loop, and between depth blocks it has usually left the cache.
-    for i in 0..mr {
-        // SAFETY: a prefetch never faults; the address is inside the tile anyway (row i < mr).
-        let row = unsafe { c.add(i * ldc) } as *const i8;
-        _mm_prefetch::<_MM_HINT_T0>(row);
-        _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(64));
-    }
-    // SAFETY: the panels hold kc depths (caller); `prefetch` is only prefetched.
-    let acc = unsafe { depth_loop(kc, a, b, prefetch) };
-    let (m0, m1) = (lanes(nr), lanes(nr.saturating_sub(16)));
-    for (i, row) in acc.iter().enumerate().take(mr) {
-        // SAFETY: i < mr, so the row lies inside the tile; full stores only when nr = NR, masked
-        // stores (and loads) touch only the first nr elements of the row and of the bias.
-        unsafe {
-            let dst = c.add(i * ldc);
-            if nr == NR {
-                let (mut v0, mut v1) = (row[0], row[1]);
-                if accumulate {
-                    v0 = _mm512_add_ps(v0, _mm512_loadu_ps(dst));
-                    v1 = _mm512_add_ps(v1, _mm512_loadu_ps(dst.add(16)));
-                }
-                if !bias.is_null() {
-                    v0 = _mm512_add_ps(v0, _mm512_loadu_ps(bias));
-                    v1 = _mm512_add_ps(v1, _mm512_loadu_ps(bias.add(16)));
-                }
-                _mm512_storeu_ps(dst, v0);
-                _mm512_storeu_ps(dst.add(16), v1);
-            } else {
-                let (mut v0, mut v1) = (row[0], row[1]);
-                if accumulate {
-                    v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, dst));
-                    v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, dst.add(16)));
-                }
-                if !bias.is_null() {
-                    v0 = _mm512_add_ps(v0, _mm512_maskz_loadu_ps(m0, bias));
-                    v1 = _mm512_add_ps(v1, _mm512_maskz_loadu_ps(m1, bias.add(16)));
-                }
-                _mm512_mask_storeu_ps(dst, m0, v0);
-                _mm512_mask_storeu_ps(dst.add(16), m1, v1);
+                panel[p * nr_max + cols..(p + 1) * nr_max].fill(0.0);
             }
         }
     }
@@ -976,38 +922,38 @@ mod tests {
             k: 8,
             n: 8,
         };
-        assert_eq!(plan(small, 2).len(), 1);
+        assert_eq!(plan(Isa::Avx512, small, 2).len(), 1);
         let linear = Dims {
             batch: 1,
             m: 226,
             k: 2048,
             n: 2048,
         };
-        let cols: Vec<_> = plan(linear, 2).into_iter().map(|p| p.cols).collect();
+        let cols: Vec<_> = plan(Isa::Avx512, linear, 2).into_iter().map(|p| p.cols).collect();
         assert_eq!(cols, vec![0..512, 512..1024, 1024..1536, 1536..2048]);
         // A wide product gets four parts per thread, a 3420-wide one three (each ≥ 16 tiles).
         let gate = Dims { n: 11008, ..linear };
-        assert_eq!(plan(gate, 2).len(), 8);
+        assert_eq!(plan(Isa::Avx512, gate, 2).len(), 8);
         let vision_up = Dims {
             m: 768,
             k: 1280,
             n: 3420,
             ..linear
         };
-        assert_eq!(plan(vision_up, 2).len(), 6);
+        assert_eq!(plan(Isa::Avx512, vision_up, 2).len(), 6);
         let tall = Dims {
             batch: 1,
             m: 4096,
             k: 64,
             n: 40,
         };
-        assert_eq!(plan(tall, 2)[1].rows, 2052..4096);
+        assert_eq!(plan(Isa::Avx512, tall, 2)[1].rows, 2052..4096);
         let windows = Dims {
             batch: 48,
             m: 64,
             k: 80,
             n: 64,
         };
-        assert_eq!(plan(windows, 2)[1].batches, 24..48);
+        assert_eq!(plan(Isa::Avx512, windows, 2)[1].batches, 24..48);
     }
 }

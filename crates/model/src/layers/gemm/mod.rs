@@ -7,11 +7,12 @@
 //!
 //! candle 0.11.1's CPU matmul (the `gemm` 0.19 crate, whose stable build has AVX2 kernels only)
 //! reaches 62–91 GFLOPS on the 2-core AVX-512 machines where PyTorch's MKL reaches 219–259, and
-//! candle's `mkl` feature needs a download. [`matmul`] runs the
-//! AVX-512 kernel of [`kernel`] when the tensors are f32 on the CPU and the CPU has AVX-512F, and
-//! candle's matmul otherwise (CUDA, other dtypes, other CPUs, products with fewer than
-//! [`MIN_ROWS`] rows). `BRIDGEVLA_GEMM=candle` in the environment switches our kernel off for a
-//! whole process, [`set_enabled`] at run time (the `gemm_ab` example alternates both on one model).
+//! candle's `mkl` feature needs a download. [`matmul`] runs a micro-kernel of [`kernel`] when the
+//! tensors are f32 on the CPU: the AVX-512 one or the AVX2 + FMA one, as the CPU kernel path of
+//! [`super::cpu_kernels`] says (`BRIDGEVLA_CPU_KERNELS`), and candle's matmul on the `portable` path
+//! and otherwise (CUDA, other dtypes, products with fewer than [`MIN_ROWS`] rows).
+//! `BRIDGEVLA_GEMM=candle` in the environment switches our GEMM alone off for a whole process,
+//! [`set_enabled`] at run time (the `gemm_ab` example alternates both on one model).
 //!
 //! The op records its backward pass (`∂a = g · bᵀ`, `∂b = aᵀ · g`, through [`matmul`] again), so
 //! tracked training graphs use it as well as untracked inference.
@@ -36,6 +37,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use candle_core::backend::BackendStorage;
 use candle_core::{CpuStorage, DType, Layout, Shape, Tensor};
+
+use super::cpu_kernels::{self, CpuKernelsError};
 
 /// Products with fewer rows than this go to candle's matmul: the kernel computes whole MR-row
 /// tiles, so a 1-row product (a decoding step) would waste most of each tile.
@@ -81,6 +84,8 @@ pub enum GemmError {
         index: usize,
         len: usize,
     },
+    #[error(transparent)]
+    Kernels(#[from] CpuKernelsError),
 }
 
 impl From<GemmError> for candle_core::Error {
@@ -92,15 +97,12 @@ impl From<GemmError> for candle_core::Error {
 /// Run-time switch of [`set_enabled`]; on by default.
 static ENABLED: AtomicBool = AtomicBool::new(true);
 
-/// Whether [`matmul`] may use our kernel on this machine: an x86-64 CPU with AVX-512F,
-/// `BRIDGEVLA_GEMM` not set to `candle`, and not switched off by [`set_enabled`].
+/// Whether [`matmul`] may use our kernel on this thread: the CPU kernel path
+/// ([`cpu_kernels::kernels`]) is `avx512` or `avx2`, `BRIDGEVLA_GEMM` is not set to `candle`, and
+/// [`set_enabled`] has not switched it off. False where `BRIDGEVLA_CPU_KERNELS` is invalid (the
+/// products then fail with its error).
 pub fn available() -> bool {
-    static AVAILABLE: OnceLock<bool> = OnceLock::new();
-    let supported = *AVAILABLE.get_or_init(|| {
-        let switched_off = std::env::var("BRIDGEVLA_GEMM").is_ok_and(|v| v.eq_ignore_ascii_case("candle"));
-        !switched_off && cpu_supported()
-    });
-    supported && ENABLED.load(Ordering::Relaxed)
+    matches!(active(), Ok(Some(_)))
 }
 
 /// Switches our kernel on or off for the whole process (it stays off where it is not
@@ -109,14 +111,25 @@ pub fn set_enabled(on: bool) {
     ENABLED.store(on, Ordering::Relaxed);
 }
 
-#[cfg(target_arch = "x86_64")]
-fn cpu_supported() -> bool {
-    kernel::supported()
+/// Whether `BRIDGEVLA_GEMM=candle` switched our GEMM off for the process (read once).
+fn switched_off() -> bool {
+    static OFF: OnceLock<bool> = OnceLock::new();
+    *OFF.get_or_init(|| std::env::var("BRIDGEVLA_GEMM").is_ok_and(|v| v.eq_ignore_ascii_case("candle")))
 }
 
+/// The kernel [`matmul`] runs on this thread, `None` for candle's matmul (see [`available`]).
+#[cfg(target_arch = "x86_64")]
+pub fn active() -> Result<Option<kernel::Isa>, CpuKernelsError> {
+    let isa = kernel::Isa::of(cpu_kernels::kernels()?);
+    Ok(isa.filter(|_| !switched_off() && ENABLED.load(Ordering::Relaxed)))
+}
+
+/// The kernel [`matmul`] runs: none off x86-64 (the `BRIDGEVLA_CPU_KERNELS` check still applies).
 #[cfg(not(target_arch = "x86_64"))]
-fn cpu_supported() -> bool {
-    false
+pub fn active() -> Result<Option<std::convert::Infallible>, CpuKernelsError> {
+    cpu_kernels::kernels()?;
+    let _ = switched_off();
+    Ok(None)
 }
 
 /// `a · b` over the last two dimensions (see the module doc): our kernel where it applies, else
@@ -126,7 +139,7 @@ pub fn matmul(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
         // Autocast: the product in `low`, the result (and so the gradient into `a`, `b`) in f32.
         return a.to_dtype(low)?.matmul(&b.to_dtype(low)?)?.to_dtype(DType::F32);
     }
-    if !uses_kernel(a, b) {
+    if !uses_kernel_checked(a, b)? {
         return a.matmul(b);
     }
     let a = foldable(a)?;
@@ -140,7 +153,7 @@ pub fn matmul(a: &Tensor, b: &Tensor) -> candle_core::Result<Tensor> {
 pub fn matmul_bias(a: &Tensor, b: &Tensor, bias: &Tensor) -> candle_core::Result<Tensor> {
     let n = b.dims().last().copied().unwrap_or(0);
     let fused = autocast_to(a, b).is_none()
-        && uses_kernel(a, b)
+        && uses_kernel_checked(a, b)?
         && bias.device().is_cpu()
         && bias.dtype() == DType::F32
         && bias.dims() == [n];
@@ -160,15 +173,20 @@ fn autocast_to(a: &Tensor, b: &Tensor) -> Option<DType> {
 
 /// True when [`matmul`] would run our kernel for these operands.
 pub fn uses_kernel(a: &Tensor, b: &Tensor) -> bool {
+    uses_kernel_checked(a, b).unwrap_or(false)
+}
+
+/// [`uses_kernel`], or the error of an invalid `BRIDGEVLA_CPU_KERNELS` for CPU operands.
+fn uses_kernel_checked(a: &Tensor, b: &Tensor) -> Result<bool, GemmError> {
     let (ad, bd) = (a.dims(), b.dims());
-    available()
-        && a.device().is_cpu()
+    let on_cpu_f32 = a.device().is_cpu()
         && b.device().is_cpu()
         && a.dtype() == DType::F32
         && b.dtype() == DType::F32
         && ad.len() >= 2
         && ad.len() == bd.len()
-        && ad[ad.len() - 2] >= MIN_ROWS
+        && ad[ad.len() - 2] >= MIN_ROWS;
+    Ok(on_cpu_f32 && active()?.is_some())
 }
 
 /// `t` itself when its leading dimensions fold into one batch stride, else a contiguous copy.
@@ -239,6 +257,7 @@ impl Gemm {
         };
         let dims = kernel::Dims { batch, m, k, n };
         let c = kernel::gemm(
+            op_isa()?,
             dims,
             view("a", a, la)?,
             view("b", b, lb)?,
@@ -262,6 +281,15 @@ impl Gemm {
             reason: "the kernel is x86-64 only",
         })
     }
+}
+
+/// The kernel the [`Gemm`] op runs on this thread: that of the CPU kernel path (the op runs ours
+/// even where `BRIDGEVLA_GEMM` or [`set_enabled`] route [`matmul`] to candle's), none on `portable`.
+#[cfg(target_arch = "x86_64")]
+fn op_isa() -> Result<kernel::Isa, GemmError> {
+    kernel::Isa::of(cpu_kernels::kernels()?).ok_or(GemmError::Unsupported {
+        reason: "the portable CPU kernels have no GEMM of ours (matmul uses candle's there)",
+    })
 }
 
 /// The two f32 operands of a product, or the error naming their dtypes.
@@ -363,7 +391,7 @@ impl candle_core::CustomOp3 for GemmBias {
 /// A linear layer's weight `W (out, in)` packed once for the kernel's inference products
 /// `x · Wᵀ (+ bias)` ([`kernel::PackedB`]): the products then neither transpose W nor wait for it
 /// in bursts, the next block streaming into L2 while the kernel uses the current one. It replaces
-/// the weight (the same memory, padded to whole 32-column panels) and records no backward pass.
+/// the weight (the same memory, padded to whole panels of the kernel's tile width) and records no backward pass.
 #[derive(Debug, Clone)]
 pub struct PackedLinear {
     #[cfg(target_arch = "x86_64")]
@@ -373,19 +401,24 @@ pub struct PackedLinear {
 }
 
 impl PackedLinear {
-    /// Packs `weight (out, in)` and copies `bias (out)`, or gives `None` where our kernel does not
-    /// run them: not f32 on the CPU, the kernel not [`available`], or a bias that is not `(out)`.
+    /// Packs `weight (out, in)` for this thread's kernel ([`active`]) and copies `bias (out)`, or
+    /// gives `None` where our kernel does not run them: not f32 on the CPU, no kernel [`available`],
+    /// or a bias that is not `(out)`. The packed layer keeps that kernel for all its products.
     pub fn new(weight: &Tensor, bias: Option<&Tensor>) -> candle_core::Result<Option<Self>> {
         let cpu_f32 = |t: &Tensor| t.device().is_cpu() && t.dtype() == DType::F32;
         let (out_dim, in_dim) = weight.dims2()?;
-        if !available() || !cpu_f32(weight) || bias.is_some_and(|b| !cpu_f32(b) || b.dims() != [out_dim]) {
+        if !cpu_f32(weight) || bias.is_some_and(|b| !cpu_f32(b) || b.dims() != [out_dim]) {
             return Ok(None);
         }
-        Self::pack(weight, bias, out_dim, in_dim).map(Some)
+        match active().map_err(GemmError::from)? {
+            Some(isa) => Self::pack(isa, weight, bias, out_dim, in_dim).map(Some),
+            None => Ok(None),
+        }
     }
 
     #[cfg(target_arch = "x86_64")]
     fn pack(
+        isa: kernel::Isa,
         weight: &Tensor,
         bias: Option<&Tensor>,
         out_dim: usize,
@@ -415,7 +448,7 @@ impl PackedLinear {
             row_stride: in_stride,
             col_stride: out_stride,
         };
-        let weight = std::sync::Arc::new(kernel::PackedB::new(view, in_dim, out_dim)?);
+        let weight = std::sync::Arc::new(kernel::PackedB::new(isa, view, in_dim, out_dim)?);
         let bias = bias
             .map(|b| b.to_vec1::<f32>().map(std::sync::Arc::new))
             .transpose()?;
@@ -427,11 +460,14 @@ impl PackedLinear {
     }
 
     #[cfg(not(target_arch = "x86_64"))]
-    fn pack(_: &Tensor, _: Option<&Tensor>, _: usize, _: usize) -> candle_core::Result<Self> {
-        Err(GemmError::Unsupported {
-            reason: "the kernel is x86-64 only",
-        }
-        .into())
+    fn pack(
+        isa: std::convert::Infallible,
+        _: &Tensor,
+        _: Option<&Tensor>,
+        _: usize,
+        _: usize,
+    ) -> candle_core::Result<Self> {
+        match isa {}
     }
 
     /// The layer's output width.
