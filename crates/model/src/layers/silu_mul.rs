@@ -2,9 +2,15 @@
 //!
 //! Shapes: `g, u: (...) -> (...)`, equal. On the CPU (f32, f64) [`SiluMul`] computes it in one
 //! fused pass over both operands (candle's `silu` then `mul` make two passes and two outputs), with
-//! an AVX-512 exponential for f32 where the CPU has it, and its own backward:
+//! a vectorised exponential for f32, and its own backward:
 //! `∂g = grad ⊙ u ⊙ σ(g)·(1 + g·(1 − σ(g)))`, `∂u = grad ⊙ silu(g)`. Elsewhere (CUDA) it is
 //! candle's `silu` and `mul`.
+//!
+//! The f32 exponential is one branch-free loop compiled three times, for the CPU kernel paths of
+//! [`super::cpu_kernels`]: AVX-512 (16 lanes a step), AVX2 + FMA (8 lanes) and portable (the
+//! build's baseline: SSE2 on x86-64, whose missing `roundps` makes `floor` a call per element).
+//! The loop has no fused multiply-adds (Rust does not contract `a * b + c`), so all three give the
+//! same bits.
 //!
 //! ```
 //! use bridgevla_model::layers::silu_mul;
@@ -17,6 +23,7 @@
 
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 
+use super::cpu_kernels::{self, CpuKernels};
 use super::rows::{Real, fused_cpu, last_dim, map_rows, real_storages};
 
 /// `silu(g) ⊙ u`: the fused CPU op (differentiable) where it applies, else candle's ops.
@@ -34,12 +41,13 @@ pub struct SiluMul;
 
 /// The pieces of the gate that differ between f32 and f64: the logistic function.
 trait Gate: Real {
-    /// `σ(x) = 1 / (1 + e^−x)` for a whole slice, `out[i] = σ(x[i])`.
-    fn sigmoid_into(x: &[Self], out: &mut [Self]);
+    /// `σ(x) = 1 / (1 + e^−x)` for a whole slice, `out[i] = σ(x[i])`, compiled for `kernels`
+    /// (a path this CPU runs: [`cpu_kernels::kernels`] checked it).
+    fn sigmoid_into(kernels: CpuKernels, x: &[Self], out: &mut [Self]);
 }
 
 impl Gate for f64 {
-    fn sigmoid_into(x: &[f64], out: &mut [f64]) {
+    fn sigmoid_into(_: CpuKernels, x: &[f64], out: &mut [f64]) {
         for (o, &v) in out.iter_mut().zip(x) {
             *o = 1.0 / (1.0 + (-v).exp());
         }
@@ -47,12 +55,21 @@ impl Gate for f64 {
 }
 
 impl Gate for f32 {
-    fn sigmoid_into(x: &[f32], out: &mut [f32]) {
+    fn sigmoid_into(kernels: CpuKernels, x: &[f32], out: &mut [f32]) {
+        // Checked here too: the unsafe calls below must not trust their caller's word.
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: AVX-512F was just detected.
-            return unsafe { sigmoid_avx512(x, out) };
+        match kernels {
+            CpuKernels::Avx512 if kernels.is_supported() => {
+                // SAFETY: AVX-512F was detected.
+                return unsafe { sigmoid_avx512(x, out) };
+            }
+            CpuKernels::Avx2 if kernels.is_supported() => {
+                // SAFETY: AVX2 and FMA were detected.
+                return unsafe { sigmoid_avx2(x, out) };
+            }
+            _ => {}
         }
+        let _ = kernels;
         sigmoid_plain(x, out)
     }
 }
@@ -72,6 +89,16 @@ fn sigmoid_plain(x: &[f32], out: &mut [f32]) {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn sigmoid_avx512(x: &[f32], out: &mut [f32]) {
+    sigmoid_plain(x, out)
+}
+
+/// [`sigmoid_plain`] compiled for AVX2 + FMA (8 lanes a step).
+///
+/// # Safety
+/// The CPU supports AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn sigmoid_avx2(x: &[f32], out: &mut [f32]) {
     sigmoid_plain(x, out)
 }
 
@@ -103,10 +130,10 @@ fn exp_f32(x: f32) -> f32 {
 
 /// `silu(g) ⊙ u` over rows of `n` (the last dimension; the op is elementwise, rows only share the
 /// work out).
-fn silu_mul_slices<T: Gate>(g: &[T], u: &[T], n: usize) -> Vec<T> {
+fn silu_mul_slices<T: Gate>(kernels: CpuKernels, g: &[T], u: &[T], n: usize) -> Vec<T> {
     map_rows(g, n, |i, g, out| {
         let u = &u[i * n..(i + 1) * n];
-        T::sigmoid_into(g, out);
+        T::sigmoid_into(kernels, g, out);
         for ((o, &g), &u) in out.iter_mut().zip(g).zip(u) {
             *o = *o * g * u;
         }
@@ -114,10 +141,10 @@ fn silu_mul_slices<T: Gate>(g: &[T], u: &[T], n: usize) -> Vec<T> {
 }
 
 /// `∂g = grad ⊙ u ⊙ σ(g)·(1 + g·(1 − σ(g)))`.
-fn silu_mul_grad_g<T: Gate>(g: &[T], u: &[T], grad: &[T], n: usize) -> Vec<T> {
+fn silu_mul_grad_g<T: Gate>(kernels: CpuKernels, g: &[T], u: &[T], grad: &[T], n: usize) -> Vec<T> {
     map_rows(g, n, |i, g, out| {
         let range = i * n..(i + 1) * n;
-        T::sigmoid_into(g, out);
+        T::sigmoid_into(kernels, g, out);
         for (((o, &g), &u), &d) in out.iter_mut().zip(g).zip(&u[range.clone()]).zip(&grad[range]) {
             let s = *o;
             *o = d * u * s * (T::one() + g * (T::one() - s));
@@ -146,8 +173,10 @@ impl CustomOp2 for SiluMul {
             );
         }
         let n = last_dim(l1);
+        // Read on the calling thread (a `with_kernels` scope holds there), used on the pool's.
+        let kernels = cpu_kernels::kernels().map_err(candle_core::Error::wrap)?;
         let out = real_storages!(self.name(), (s1, l1, "g", s2, l2, "u"), |g, u| silu_mul_slices(
-            g, u, n
+            kernels, g, u, n
         ));
         Ok((out, l1.shape().clone()))
     }
@@ -194,10 +223,11 @@ impl CustomOp3 for SiluMulGradG {
             );
         }
         let n = last_dim(l1);
+        let kernels = cpu_kernels::kernels().map_err(candle_core::Error::wrap)?;
         let out = real_storages!(
             self.name(),
             (s1, l1, "g", s2, l2, "u", s3, l3, "grad"),
-            |g, u, d| silu_mul_grad_g(g, u, d, n)
+            |g, u, d| silu_mul_grad_g(kernels, g, u, d, n)
         );
         Ok((out, l1.shape().clone()))
     }
@@ -205,7 +235,39 @@ impl CustomOp3 for SiluMulGradG {
 
 #[cfg(test)]
 mod tests {
-    use super::exp_f32;
+    use super::{CpuKernels, exp_f32, silu_mul_grad_g, silu_mul_slices};
+    use crate::testing::kernels_to_test;
+
+    #[test]
+    fn every_kernel_path_gives_the_same_gate_bits() {
+        // Rows of 67 (not a multiple of any vector width), values reaching both saturations and
+        // the clamp, NaN and infinities.
+        let n = 67;
+        let g: Vec<f32> = (0..5 * n)
+            .map(|i| match i {
+                3 => f32::NAN,
+                4 => f32::INFINITY,
+                5 => f32::NEG_INFINITY,
+                _ => ((i * 7919) % 2001) as f32 / 10.0 - 100.0,
+            })
+            .collect();
+        let u: Vec<f32> = (0..5 * n).map(|i| ((i * 31) % 17) as f32 - 8.0).collect();
+        let d: Vec<f32> = (0..5 * n).map(|i| ((i * 13) % 11) as f32 / 4.0 - 1.0).collect();
+        let bits = |v: Vec<f32>| v.into_iter().map(f32::to_bits).collect::<Vec<_>>();
+        let want = bits(silu_mul_slices(CpuKernels::Portable, &g, &u, n));
+        let want_grad = bits(silu_mul_grad_g(CpuKernels::Portable, &g, &u, &d, n));
+        for k in kernels_to_test(
+            "silu_mul::every_kernel_path",
+            &[CpuKernels::Avx512, CpuKernels::Avx2],
+        ) {
+            assert_eq!(bits(silu_mul_slices(k, &g, &u, n)), want, "{k}: gate");
+            assert_eq!(
+                bits(silu_mul_grad_g(k, &g, &u, &d, n)),
+                want_grad,
+                "{k}: gradient"
+            );
+        }
+    }
 
     #[test]
     fn exp_f32_is_within_a_few_ulp_of_the_library_exp() {
