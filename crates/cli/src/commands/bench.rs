@@ -1,5 +1,6 @@
 //! `bridgevla bench prefix|chunk|train-step|serve`: random weights, this machine's threads; the last line of
-//! each is one JSON object (SPEC §8).
+//! each is one JSON object (SPEC §8), with the CPU's model (`"cpu"`) and the CPU kernel path in use
+//! (`"kernels"`: `avx512`, `avx2` or `portable`, set with `BRIDGEVLA_CPU_KERNELS`; `cuda` on a GPU).
 //!
 //! `bench serve` measures our server (in this process, the random-weight preset behind it) with one
 //! sequential client and then `--clients` concurrent ones; then our server around [`CheapPolicy`], a
@@ -11,6 +12,7 @@
 use std::process::ExitCode;
 
 use anyhow::{Context, anyhow};
+use bridgevla_model::layers::cpu_kernels;
 use bridgevla_model::policy::bench::bench_chunk;
 use bridgevla_model::qwen2_5_vl::bench::bench_prefix;
 use bridgevla_model::qwen2_5_vl::config::Qwen25VlConfig;
@@ -36,7 +38,13 @@ fn vlm_preset(name: &str) -> anyhow::Result<Qwen25VlConfig> {
 
 pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
     let device = bridgevla_model::default_device().context("opening the compute device")?;
-    let json = match cmd {
+    // SPEC §8: every benchmark names the CPU and the CPU kernel path (checked before the long part).
+    let kernels = if device.is_cuda() {
+        "cuda"
+    } else {
+        cpu_kernels::kernels_name().context("choosing the CPU kernels")?
+    };
+    let mut json = match cmd {
         BenchCommand::Prefix(a) => {
             let r = bench_prefix(
                 &vlm_preset(&a.preset)?,
@@ -60,6 +68,10 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
             &device,
         )?)?,
     };
+    if let Some(fields) = json.as_object_mut() {
+        fields.insert("cpu".into(), json!(cpu_kernels::cpu_model()));
+        fields.insert("kernels".into(), json!(kernels));
+    }
     println!("{json}");
     Ok(ExitCode::SUCCESS)
 }
