@@ -138,9 +138,6 @@ unsafe trait Kernel {
     const NC: usize;
     /// Columns of one block of a [`PackedB`] (a multiple of NR).
     const NC_PACKED: usize;
-    /// The order of the two innermost loops: B's micro-panel kept in L1 while A's stream past it
-    /// (`true`, as BLIS does), or A's micro-panel kept while B's stream (`false`).
-    const B_PANEL_IN_L1: bool;
 
     /// Writes the transposition of up to LANES contiguous runs of `depth` values:
     /// `dst[p·ld + i] = runs[i][p]` for `p < depth` and `i < width` (≤ LANES), with zeros in the
@@ -546,18 +543,31 @@ struct AlignedBuf {
 }
 
 impl AlignedBuf {
+    /// f32 values in a cache line: the most the start of the slice moves by.
+    const LANES: usize = 16;
+
     const fn new() -> Self {
         Self { raw: Vec::new() }
     }
 
     /// A zero-initialised-once, 64-byte-aligned slice of `len` elements (contents unspecified).
     fn get(&mut self, len: usize) -> &mut [f32] {
-        const LANES: usize = 16;
-        if self.raw.len() < len + LANES {
-            self.raw = vec![0f32; len + LANES];
+        if self.raw.len() < len + Self::LANES {
+            self.raw = vec![0f32; len + Self::LANES];
         }
-        let skip = self.raw.as_ptr().align_offset(64).min(LANES);
+        let skip = self.skip();
         &mut self.raw[skip..skip + len]
+    }
+
+    /// The first `len` elements of the aligned slice [`AlignedBuf::get`] gave.
+    fn slice(&self, len: usize) -> &[f32] {
+        let skip = self.skip();
+        &self.raw[skip..skip + len]
+    }
+
+    /// Elements skipped at the start to reach a 64-byte boundary (at most [`AlignedBuf::LANES`]).
+    fn skip(&self) -> usize {
+        self.raw.as_ptr().align_offset(64).min(Self::LANES)
     }
 }
 
@@ -643,62 +653,50 @@ unsafe fn run_part<K: Kernel>(
                             &*a_own
                         }
                     };
-                    let mut tile = |ir: usize, jr: usize| {
+                    // The A micro-panel (MR × KC) stays in L1 while the B micro-panels of the
+                    // block stream from L2 past it. (The other order, B's micro-panel in L1 and A's
+                    // streaming, measured the same with the AVX2 kernel on the LLM's products.)
+                    for ir in (0..mc).step_by(mr_max) {
                         let mr = mr_max.min(mc - ir);
                         let a_panel = &a_block[ir * kc..(ir + mr_max) * kc];
-                        let nr = nr_max.min(nc - jr);
-                        let b_panel = &b_block[jr * kc..(jr + nr_max) * kc];
-                        let tile = c_batch + (ic + ir) * n + jc + jr;
-                        // The bias is added once, by the last depth block's store, after the
-                        // partial sums: the same rounding as adding it to the product.
-                        let tile_bias = match bias {
-                            Some(bias) if pc + kc == k => bias[jc + jr..].as_ptr(),
-                            _ => std::ptr::null(),
-                        };
-                        // Past the next block (or without one) the kernel prefetches its own
-                        // B panel, which is in L2 already.
-                        let prefetch = if pf < next.len() {
-                            next[pf..].as_ptr()
-                        } else {
-                            b_panel.as_ptr()
-                        };
-                        pf += pf_step;
-                        // SAFETY: the CPU runs K (caller); the panels hold kc·MR and kc·NR
-                        // elements (sliced just above); ic + ir + mr ≤ m and jc + jr + nr ≤ n,
-                        // so the tile's mr rows of nr elements (row stride n) lie inside
-                        // row-major c and its nr bias values inside the bias (n values,
-                        // caller); the tile is inside this part, which no other thread touches
-                        // (caller); `prefetch` is inside `next` or the B panel, and only
-                        // prefetched.
-                        unsafe {
-                            K::micro_kernel(
-                                kc,
-                                a_panel.as_ptr(),
-                                b_panel.as_ptr(),
-                                c.get().add(tile),
-                                n,
-                                mr,
-                                nr,
-                                pc > 0,
-                                tile_bias,
-                                prefetch,
-                            )
-                        }
-                    };
-                    if K::B_PANEL_IN_L1 {
-                        // The B micro-panel (KC × NR) stays in L1 while the A micro-panels of
-                        // the block stream from L2 past it.
                         for jr in (0..nc).step_by(nr_max) {
-                            for ir in (0..mc).step_by(mr_max) {
-                                tile(ir, jr);
-                            }
-                        }
-                    } else {
-                        // The A micro-panel (MR × KC) stays in L1 while the B micro-panels of
-                        // the block stream from L2 past it.
-                        for ir in (0..mc).step_by(mr_max) {
-                            for jr in (0..nc).step_by(nr_max) {
-                                tile(ir, jr);
+                            let nr = nr_max.min(nc - jr);
+                            let b_panel = &b_block[jr * kc..(jr + nr_max) * kc];
+                            let tile = c_batch + (ic + ir) * n + jc + jr;
+                            // The bias is added once, by the last depth block's store, after the
+                            // partial sums: the same rounding as adding it to the product.
+                            let tile_bias = match bias {
+                                Some(bias) if pc + kc == k => bias[jc + jr..].as_ptr(),
+                                _ => std::ptr::null(),
+                            };
+                            // Past the next block (or without one) the kernel prefetches its own
+                            // B panel, which is in L2 already.
+                            let prefetch = if pf < next.len() {
+                                next[pf..].as_ptr()
+                            } else {
+                                b_panel.as_ptr()
+                            };
+                            pf += pf_step;
+                            // SAFETY: the CPU runs K (caller); the panels hold kc·MR and kc·NR
+                            // elements (sliced just above); ic + ir + mr ≤ m and jc + jr + nr ≤ n,
+                            // so the tile's mr rows of nr elements (row stride n) lie inside
+                            // row-major c and its nr bias values inside the bias (n values,
+                            // caller); the tile is inside this part, which no other thread touches
+                            // (caller); `prefetch` is inside `next` or the B panel, and only
+                            // prefetched.
+                            unsafe {
+                                K::micro_kernel(
+                                    kc,
+                                    a_panel.as_ptr(),
+                                    b_panel.as_ptr(),
+                                    c.get().add(tile),
+                                    n,
+                                    mr,
+                                    nr,
+                                    pc > 0,
+                                    tile_bias,
+                                    prefetch,
+                                )
                             }
                         }
                     }
@@ -723,13 +721,23 @@ impl BSource<'_> {
 /// one after the other: depth block `pc` starts at `pc · n_pad`, and in it the NR-column panel `r`
 /// (NR values for each of the block's `kc` depths) at `r · NR · kc`, NR being the tile width of
 /// the kernel it is packed for. Any NR-aligned range of columns of a depth block is then one
-/// contiguous run.
-#[derive(Debug, Clone)]
+/// contiguous run. The data starts on a cache line ([`AlignedBuf`]), so no vector load of a panel
+/// straddles two lines (a large `Vec` from the allocator starts 16 bytes past a page).
 pub struct PackedB {
-    data: Vec<f32>,
+    data: AlignedBuf,
     k: usize,
     n: usize,
     isa: Isa,
+}
+
+impl std::fmt::Debug for PackedB {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PackedB")
+            .field("k", &self.k)
+            .field("n", &self.n)
+            .field("isa", &self.isa)
+            .finish_non_exhaustive()
+    }
 }
 
 impl PackedB {
@@ -746,8 +754,8 @@ impl PackedB {
         K::ISA.require()?;
         b.check_bounds("b", 1, k, n)?;
         let n_pad = n.div_ceil(K::NR) * K::NR;
-        let mut data = vec![0f32; n_pad * k];
-        let out = OutPtr(data.as_mut_ptr());
+        let mut data = AlignedBuf::new();
+        let out = OutPtr(data.get(n_pad * k).as_mut_ptr());
         let depth_blocks = k.div_ceil(KC);
         run_tasks(depth_blocks, |i| {
             let pc = i * KC;
@@ -787,7 +795,7 @@ impl PackedB {
         let nr = self.isa.tile().1;
         let kc = KC.min(self.k - pc);
         let start = pc * self.n.div_ceil(nr) * nr + jc * kc;
-        &self.data[start..start + nc.div_ceil(nr) * nr * kc]
+        &self.data.slice(self.n.div_ceil(nr) * nr * self.k)[start..start + nc.div_ceil(nr) * nr * kc]
     }
 }
 

@@ -34,10 +34,11 @@ unsafe impl Kernel for Avx2 {
     /// MC × KC × 4 B = 240 KiB of A (packed per block when A is not packed whole).
     const MC: usize = 240;
     /// KC × NC × 4 B = 256 KiB of the 512 KiB L2 (Zen 3), beside the A micro-panel (6 KiB) and
-    /// the B micro-panel (16 KiB) in the 32 KiB L1d.
+    /// the B micro-panel (16 KiB) in the 32 KiB L1d. (512 measured 1-2 % slower on the LLM's
+    /// products on Zen 3.)
     const NC: usize = 256;
     /// This block and the next one, prefetched while this one is used: 2 × 192 KiB of the L2.
-    const B_PANEL_IN_L1: bool = true;
+    /// (96 and 384 measured the same on the LLM's products on Zen 3, within 1 %.)
     const NC_PACKED: usize = 192;
 
     #[inline(always)]

@@ -32,7 +32,6 @@ unsafe impl Kernel for Avx512 {
     const NC: usize = 1024;
     /// The next block is prefetched into L2 while this one is used, and the two (2 × 512 KiB) must
     /// fit beside the A panels and the C tiles.
-    const B_PANEL_IN_L1: bool = false;
     const NC_PACKED: usize = 512;
 
     #[inline(always)]
