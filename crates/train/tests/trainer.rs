@@ -3,7 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use bridgevla_actions::{Component, ComponentSet, SourceKind};
+use bridgevla_actions::{Component, ComponentSet, NormStatsFile, Normalization, SourceKind};
 use bridgevla_data::episode::{Episode, FrameSource};
 use bridgevla_data::image::{RgbImage, encode_png};
 use bridgevla_data::lerobot::{DatasetMeta, LeRobotWriter};
@@ -235,14 +235,17 @@ fn the_committed_recipes_chain_stage_one_two_three() {
             );
         }
     }
-    // One set of statistics for the whole chain, in every checkpoint.
-    let stats = std::fs::read_to_string(&d.stats).unwrap();
+    // One set of statistics for the whole chain, in every checkpoint, recording the per-step
+    // normalization the committed recipes choose.
+    let stats = NormStatsFile::from_json(&std::fs::read_to_string(&d.stats).unwrap())
+        .unwrap()
+        .with_normalization(Normalization::PerStep)
+        .unwrap();
     for run in &chain {
         let ckpt = resolve_checkpoint(run).unwrap();
-        assert_eq!(
-            std::fs::read_to_string(ckpt.join("norm_stats.json")).unwrap(),
-            stats
-        );
+        let saved = NormStatsFile::load(&ckpt.join("norm_stats.json")).unwrap();
+        assert_eq!(saved, stats);
+        assert_eq!(saved.normalization, Normalization::PerStep);
         assert!(run.join("loss.png").exists());
         assert_eq!(ckpt.file_name().unwrap(), "step_000000002");
     }
