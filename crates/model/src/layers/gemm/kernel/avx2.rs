@@ -4,7 +4,11 @@
 //!
 //! Without AVX-512 there is no embedded broadcast: each A value is one `vbroadcastss` load, and
 //! each depth is 2 loads of B, 6 broadcasts and 12 FMAs (the two FMA pipes' 6 cycles), so loads
-//! (8 per 6 cycles) stay under the load ports' limit.
+//! (8 per 6 cycles) stay under the load ports' limit. The compiler keeps the 12 accumulators in
+//! registers here, and the same loop in inline assembly measured no faster (Zen 3, one thread,
+//! the LLM's products, 7 alternating rounds). 4 × 24 tiles (3 B vectors, 4 broadcasts a depth)
+//! spill an accumulator when compiled; in assembly they were 1-5 % slower than 6 × 16 on the same
+//! products (a 24-KiB B micro-panel, and more padding of n = 256 to whole tiles).
 
 use std::arch::x86_64::{
     __m128i, __m256, __m256i, _MM_HINT_T0, _MM_HINT_T1, _mm_castps_si128, _mm_movehl_ps, _mm_prefetch,
