@@ -6,12 +6,14 @@
 //! ```text
 //! cargo run --release -p bridgevla-model --example gemm_peak -- [rounds] [seconds per peak run]
 //! RAYON_NUM_THREADS=1 .../gemm_peak 7     # one thread: the kernel against one core's peak
+//! GEMM_PEAK_VISION=1 ...                  # the vision tower's products too
 //! ```
 //!
 //! The vector width is the CPU kernel path's (`BRIDGEVLA_CPU_KERNELS`: AVX2 ymm or AVX-512 zmm).
 //! The peak loop runs on every thread of candle's pool at once (each its own copy), the products
 //! on the same threads: as `PackedLinear` (the weight packed once, as inference runs) and through
-//! `matmul` on the view `x · Wᵀ` (packed as the product goes, as training runs). Each figure is the
+//! `matmul` on the view `x · Wᵀ` (packed as the product goes, as training runs), and candle's
+//! `Tensor::matmul` on the same view (the `portable` path's product). Each figure is the
 //! best of 5 runs (other processes can only slow a run down), the peak measured right before each
 //! product; on one thread the runs are timed by the thread's CPU time, which leaves out the time
 //! other processes held the core (everything then runs on the calling thread). Each round prints one JSON line; the last line has, per product, the median GFLOP/s
@@ -23,12 +25,17 @@ use bridgevla_model::layers::cpu_kernels::{self, CpuKernels};
 use bridgevla_model::layers::gemm::{self, PackedLinear, kernel::pool_threads};
 use candle_core::{Device, Tensor};
 
-/// `(name, m, k, n)`: the LLM's linear layers in the 3B prefix (`x (m, k) · Wᵀ`, `W (n, k)`).
+/// `(name, m, k, n)`: the LLM's linear layers in the 3B prefix (`x (m, k) · Wᵀ`, `W (n, k)`), then
+/// the vision tower's (768 patches), which run only with `GEMM_PEAK_VISION=1`.
 const SHAPES: &[(&str, usize, usize, usize)] = &[
     ("llm q/o proj", 226, 2048, 2048),
     ("llm k/v proj", 226, 2048, 256),
     ("llm gate/up", 226, 2048, 11008),
     ("llm down", 226, 11008, 2048),
+    ("vision qkv", 768, 1280, 3840),
+    ("vision proj", 768, 1280, 1280),
+    ("vision mlp up", 768, 1280, 3420),
+    ("vision mlp down", 768, 3420, 1280),
 ];
 
 /// Independent accumulator chains of the ymm loop: more than the 8 that cover the FMA latency
@@ -202,14 +209,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     };
     let dev = Device::Cpu;
     let mut cases = Vec::new();
-    for &(name, m, k, n) in SHAPES {
+    let vision = std::env::var_os("GEMM_PEAK_VISION").is_some();
+    for &(name, m, k, n) in SHAPES.iter().filter(|s| vision || s.0.starts_with("llm")) {
         let x = Tensor::randn(0f32, 1., (m, k), &dev)?;
         let w = Tensor::randn(0f32, 1., (n, k), &dev)?;
         let packed = PackedLinear::new(&w, None)?.ok_or("our GEMM does not run here")?;
         cases.push((name, 2.0 * (m * k * n) as f64, x, w, packed));
     }
     let mut peaks = Vec::new();
-    let mut results: Vec<[Vec<f64>; 4]> = vec![Default::default(); cases.len()];
+    let mut results: Vec<[Vec<f64>; 6]> = vec![Default::default(); cases.len()];
     for round in 0..rounds {
         let mut line = serde_json::json!({"round": round});
         // The peak is measured right before each product, so each ratio compares like with like.
@@ -218,12 +226,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             peaks.push(p);
             let packed_g = flops / best(threads == 1, || packed.forward(x).map(drop))? / 1e9;
             let view_g = flops / best(threads == 1, || gemm::matmul(x, &w.t()?).map(drop))? / 1e9;
-            line[name] =
-                serde_json::json!({"peak_gflops": p, "packed_gflops": packed_g, "view_gflops": view_g});
-            r[0].push(packed_g);
-            r[1].push(packed_g / p);
-            r[2].push(view_g);
-            r[3].push(view_g / p);
+            let candle_g = flops / best(threads == 1, || x.matmul(&w.t()?).map(drop))? / 1e9;
+            line[name] = serde_json::json!({
+                "peak_gflops": p, "packed_gflops": packed_g, "view_gflops": view_g, "candle_gflops": candle_g,
+            });
+            for (list, v) in
+                r.iter_mut()
+                    .zip([packed_g, packed_g / p, view_g, view_g / p, candle_g, candle_g / p])
+            {
+                list.push(v);
+            }
         }
         println!("{line}");
     }
@@ -232,9 +244,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "rounds": rounds, "peak_gflops": median(peaks),
     });
     for ((name, ..), r) in cases.iter().zip(results) {
-        let [pg, pr, vg, vr] = r.map(median);
+        let [pg, pr, vg, vr, cg, cr] = r.map(median);
         summary[name] = serde_json::json!({
             "packed_gflops": pg, "packed_of_peak": pr, "view_gflops": vg, "view_of_peak": vr,
+            "candle_gflops": cg, "candle_of_peak": cr,
         });
     }
     println!("{summary}");
