@@ -16,12 +16,12 @@ status=0
 cargo test --workspace --locked "$@" || status=$?
 echo
 if [ -s "$BRIDGEVLA_SKIP_LOG" ]; then
-  echo "Skipped on this machine ($(grep -c . "$BRIDGEVLA_SKIP_LOG") test runs of a path; counts per reason):"
-  sed -E 's/ \(.*\)$//' "$BRIDGEVLA_SKIP_LOG" | sort | uniq -c | sed 's/^/  /'
-  echo "Each one:"
+  echo "CPU kernel paths the tests skipped on this machine ($(grep -c . "$BRIDGEVLA_SKIP_LOG") in all), by reason:"
+  sed -E 's/ \([^()]*\)$//' "$BRIDGEVLA_SKIP_LOG" | sort | uniq -c | sed 's/^/  /'
+  echo "and by test:"
   sort "$BRIDGEVLA_SKIP_LOG" | sed 's/^/  /'
 else
-  echo "Skipped on this machine: nothing (every CPU kernel path ran)."
+  echo "CPU kernel paths the tests skipped on this machine: none."
 fi
 rm -f "$BRIDGEVLA_SKIP_LOG"
 exit "$status"

@@ -41,7 +41,9 @@ fn main() -> Result<(), BoxError> {
     let rounds: usize = get(5, "3").parse()?;
     let device = bridgevla_model::default_device()?;
     if !gemm::available() {
-        return Err("our GEMM is not available here (no AVX-512F, or BRIDGEVLA_GEMM=candle)".into());
+        return Err(
+            "our GEMM is not available here (the portable CPU kernels, or BRIDGEVLA_GEMM=candle)".into(),
+        );
     }
     let mut run: Run = match mode.as_str() {
         "prefix" => {
