@@ -637,9 +637,9 @@ unsafe fn run_part<K: Kernel>(
                     }
                 };
                 // Each micro-kernel call prefetches one line per 8 depths of the next block, so
-                // the block is in L2 by the time the calls on this one are done, given NC / NR
-                // or more A panels (AVX-512: 16 panels, 192 rows; the LLM's prompt of three views
-                // has 226).
+                // the block is in L2 by the time the calls on this one are done, given NR / 2
+                // or more A panels (AVX-512: 16 panels, 192 rows; AVX2: 8 panels, 48 rows; the
+                // LLM's prompt of three views has 226).
                 let pf_step = kc.div_ceil(8) * 16;
                 let mut pf = 0;
                 for ic in part.rows.clone().step_by(K::MC) {
