@@ -309,9 +309,9 @@ impl Normalizer {
         self.mode
     }
 
-    /// The affine maps of a chunk of `horizon` steps, step-major (`horizon × dim`); `None` where the values
+    /// The maps of a chunk of `horizon` steps, step-major (`horizon × dim`); `None` where the values
     /// pass through.
-    fn affine(&self, c: Component, horizon: usize) -> Result<Option<Vec<Map>>> {
+    fn chunk_maps(&self, c: Component, horizon: usize) -> Result<Option<Vec<Map>>> {
         if c == Component::Gripper {
             let gripper = Map::Affine {
                 offset: 0.0,
@@ -383,7 +383,7 @@ impl Normalizer {
     /// Normalizes a chunk of `values.len() / dim` steps in place.
     pub fn normalize(&self, c: Component, values: &mut [f64]) -> Result<()> {
         Self::check_len(c, values)?;
-        if let Some(maps) = self.affine(c, values.len() / c.dim())? {
+        if let Some(maps) = self.chunk_maps(c, values.len() / c.dim())? {
             for (x, m) in values.iter_mut().zip(&maps) {
                 *x = m.forward(*x);
             }
@@ -393,7 +393,7 @@ impl Normalizer {
 
     pub fn unnormalize(&self, c: Component, values: &mut [f64]) -> Result<()> {
         Self::check_len(c, values)?;
-        if let Some(maps) = self.affine(c, values.len() / c.dim())? {
+        if let Some(maps) = self.chunk_maps(c, values.len() / c.dim())? {
             for (y, m) in values.iter_mut().zip(&maps) {
                 *y = m.inverse(*y);
             }

@@ -7,7 +7,7 @@
 //! test read it.
 
 use bridgevla_actions::{ChunkErrorReport, ChunkErrorSums, Component, ComponentSet, Normalizer};
-use bridgevla_data::loader::{LoaderConfig, SampleReader};
+use bridgevla_data::loader::{LoaderConfig, Sample, SampleReader};
 use bridgevla_data::recipe::DataEntry;
 use bridgevla_model::policy::{BridgePolicy, ChunkRequest};
 
@@ -55,35 +55,67 @@ pub fn open_loop_error(
         .episodes
         .clone()
         .unwrap_or_else(|| (0..reader.episodes(0)).collect());
-    let mut samples = Vec::new();
+    // Samples are read and predicted a batch at a time, so a long dataset's views are never all in memory.
+    let batch = cfg.batch.max(1);
+    let mut sums = ChunkErrorSums::default();
+    let mut pending = Vec::with_capacity(batch);
+    let mut done = 0;
     for &e in &episodes {
         for t in (0..reader.steps(0, e)?).step_by(cfg.stride.max(1)) {
-            if let Some(s) = reader.sample_at(0, e, t)? {
-                samples.push(s);
-            }
-        }
-    }
-    let mut sums = ChunkErrorSums::default();
-    for (b, batch) in samples.chunks(cfg.batch.max(1)).enumerate() {
-        let requests: Vec<ChunkRequest> = batch
-            .iter()
-            .map(|s| ChunkRequest {
-                views: [&s.images[0].data, &s.images[1].data, &s.images[2].data],
-                prompt: &s.instruction,
-            })
-            .collect();
-        let seed = cfg.seed.wrapping_add((b * cfg.batch.max(1)) as u64);
-        let chunks = policy.predict(&requests, normalizer, seed, false)?;
-        for (s, c) in batch.iter().zip(&chunks) {
-            if s.chunk.eef6d.is_none() {
+            let Some(sample) = reader.sample_at(0, e, t)? else {
+                continue;
+            };
+            if sample.chunk.eef6d.is_none() {
                 return Err(TrainError::Config(format!(
                     "{}: open-loop error needs recorded eef6d (a robot dataset)",
                     entry.path.display()
                 )));
             }
-            sums.add(&s.chunk, &c.eef6d, &c.gripper)?;
+            pending.push(sample);
+            if pending.len() == batch {
+                compare(
+                    policy,
+                    normalizer,
+                    &pending,
+                    cfg.seed.wrapping_add(done),
+                    &mut sums,
+                )?;
+                done += batch as u64;
+                pending.clear();
+            }
         }
+    }
+    if !pending.is_empty() {
+        compare(
+            policy,
+            normalizer,
+            &pending,
+            cfg.seed.wrapping_add(done),
+            &mut sums,
+        )?;
     }
     sums.report()
         .ok_or_else(|| TrainError::Config(format!("{}: no step to compare", entry.path.display())))
+}
+
+/// Predicts one batch of samples (noise from `seed`) and adds their errors to `sums`.
+fn compare(
+    policy: &BridgePolicy,
+    normalizer: &Normalizer,
+    samples: &[Sample],
+    seed: u64,
+    sums: &mut ChunkErrorSums,
+) -> Result<()> {
+    let requests: Vec<ChunkRequest> = samples
+        .iter()
+        .map(|s| ChunkRequest {
+            views: [&s.images[0].data, &s.images[1].data, &s.images[2].data],
+            prompt: &s.instruction,
+        })
+        .collect();
+    let chunks = policy.predict(&requests, normalizer, seed, false)?;
+    for (s, c) in samples.iter().zip(&chunks) {
+        sums.add(&s.chunk, &c.eef6d, &c.gripper)?;
+    }
+    Ok(())
 }

@@ -215,14 +215,10 @@ impl Trainer {
                     (bundle, stats, None)
                 }
             };
+        let parsed = NormStatsFile::from_json(&norm_stats)?;
         let norm_stats = match recipe.normalization {
-            Some(n) => NormStatsFile::from_json(&norm_stats)?
-                .with_normalization(n)?
-                .to_json(),
-            None => {
-                NormStatsFile::from_json(&norm_stats)?;
-                norm_stats
-            }
+            Some(n) => parsed.with_normalization(n)?.to_json(),
+            None => norm_stats,
         };
         Self::check_policy(&recipe, &bundle.policy)?;
 

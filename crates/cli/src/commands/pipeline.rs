@@ -695,7 +695,7 @@ impl Plan {
             chain: "VLM → BC on one robot episode",
         };
         self.train_steps(out, &run, s.memorise_steps, false)?;
-        let policy = CheckpointPolicy::load(&Self::run_dir(out, run.name), run.name)?;
+        let mut policy = CheckpointPolicy::load(&Self::run_dir(out, run.name), run.name)?;
         let fit = policy.open_loop(&DataEntry::new(&data), &OpenLoopConfig::default())?;
         let cfg = EvalConfig {
             tasks: vec![task],
@@ -706,7 +706,6 @@ impl Plan {
             seed: s.seed,
             ..EvalConfig::default()
         };
-        let mut policy = policy;
         let closed = evaluate(&cfg, &mut policy).context("evaluating the memorise rung")?;
         let fraction = fit.translation_fraction();
         Ok(vec![
