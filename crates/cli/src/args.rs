@@ -148,9 +148,9 @@ pub struct StatsArgs {
     /// A recipe with `action_hz`, `horizon` and `[[data]]` entries (or `[[stages]]` of them).
     #[arg(long)]
     pub config: PathBuf,
-    /// Where to write the statistics.
-    #[arg(long, default_value = "norm_stats.json")]
-    pub out: PathBuf,
+    /// Where to write the statistics (default: the recipe's `norm_stats` path, else `norm_stats.json`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     /// Chunk horizon k when the recipe names none (default 16, `sim-s`).
     #[arg(long)]
     pub horizon: Option<usize>,

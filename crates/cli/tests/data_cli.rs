@@ -238,6 +238,14 @@ fn stats_writes_norm_stats_for_the_pooled_mixture() {
             assert_eq!(s[c][key].as_array().map(Vec::len), Some(d), "{c}.{key}: {v}");
         }
     }
+    // Without --out, the statistics go where the recipe reads them (relative to the recipe's folder).
+    let text = std::fs::read_to_string(&recipe).unwrap();
+    std::fs::write(&recipe, format!("norm_stats = \"runs/ns.json\"\n{text}")).unwrap();
+    let (ok, _, err) = run(&["stats", "--config", recipe.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let w: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("runs/ns.json")).unwrap()).unwrap();
+    assert_eq!(w, v, "the same statistics at the recipe's path");
 }
 
 #[test]

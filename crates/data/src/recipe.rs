@@ -89,6 +89,9 @@ pub struct DataRecipe {
     /// A chain of stages whose data is pooled together (statistics cover the whole chain).
     #[serde(default)]
     pub stages: Vec<StageData>,
+    /// Where the recipe reads its statistics (`bridgevla stats` writes them there by default).
+    #[serde(default)]
+    pub norm_stats: Option<PathBuf>,
 }
 
 /// One stage of a chain: its own mixture.
@@ -110,7 +113,7 @@ impl DataRecipe {
             message: e.to_string(),
         })?;
         let mut keep = toml::Table::new();
-        for k in ["action_hz", "horizon", "data", "stages"] {
+        for k in ["action_hz", "horizon", "data", "stages", "norm_stats"] {
             if let Some(v) = value.get(k) {
                 keep.insert(k.into(), v.clone());
             }
@@ -120,6 +123,11 @@ impl DataRecipe {
             message: e.to_string(),
         })?;
         let base = path.parent().unwrap_or(Path::new("."));
+        if let Some(p) = r.norm_stats.as_mut()
+            && p.is_relative()
+        {
+            *p = base.join(&*p);
+        }
         for e in r
             .data
             .iter_mut()

@@ -87,6 +87,47 @@ fn views_and_prompt_become_a_chunk_and_padding_changes_nothing() {
     }
 }
 
+/// One vision-tower pass over a batch gives each sample the prefix it gets alone: the same positions and
+/// (up to summation order in the larger products) the same embeddings, for samples with different prompts
+/// and numbers of views.
+#[test]
+fn a_batch_of_prefixes_is_each_prefix_alone() {
+    let (_vm, policy) = tiny();
+    let (a, b, c) = (view(1), view(2), view(3));
+    let samples: [(&[&[u8]], &str); 3] = [
+        (&[&a, &b, &c], "open the drawer"),
+        (&[&c], "put the red cup into the bowl"),
+        (&[&b, &a], "close the microwave"),
+    ];
+    let batch = policy.prefixes(&samples).unwrap();
+    assert_eq!(batch.len(), 3);
+    for (i, (views, prompt)) in samples.iter().enumerate() {
+        let alone = policy.prefix(views, prompt).unwrap();
+        assert_eq!(batch[i].positions, alone.positions, "sample {i}");
+        assert_eq!(batch[i].next_position, alone.next_position, "sample {i}");
+        let d = (&batch[i].embeds - &alone.embeds)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap();
+        assert!(d < 1e-5, "sample {i}: batched prefix differs by {d}");
+    }
+    // The image rows really hold the images: another view changes the sample's prefix.
+    let other = policy.prefixes(&[(&[&b], "put the red cup into the bowl")]).unwrap();
+    let d = (&other[0].embeds - &batch[1].embeds)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap();
+    assert!(d > 1e-4, "the view does not reach the prefix");
+}
+
 #[test]
 fn every_trainable_tensor_of_tiny_and_sim_s_gets_a_gradient() {
     for preset in ["tiny", "sim-s"] {

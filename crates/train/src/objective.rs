@@ -124,13 +124,16 @@ pub fn action_loss(
     }
     let k = policy.cfg.horizon;
     let r = s.kv_repeat;
-    let prefixes = samples
+    let views: Vec<Vec<&[u8]>> = samples
         .iter()
-        .map(|smp| {
-            let views: Vec<&[u8]> = smp.images.iter().map(|i| i.data.as_slice()).collect();
-            policy.prefix(&views, &smp.instruction)
-        })
-        .collect::<bridgevla_model::Result<Vec<_>>>()?;
+        .map(|smp| smp.images.iter().map(|i| i.data.as_slice()).collect())
+        .collect();
+    let batch: Vec<(&[&[u8]], &str)> = samples
+        .iter()
+        .zip(&views)
+        .map(|(smp, v)| (v.as_slice(), smp.instruction.as_str()))
+        .collect();
+    let prefixes = policy.prefixes(&batch)?;
     let (ctx, _) = policy.context(&prefixes)?;
     let ctx = ctx.repeat(r)?;
 

@@ -1,5 +1,6 @@
-//! `bridgevla stats --config FILE [--out norm_stats.json]`: pooled statistics over every dataset
-//! of a recipe (or its chain of stages), SPEC §3. Unreadable episodes are reported and skipped.
+//! `bridgevla stats --config FILE [--out PATH]`: pooled statistics over every dataset of a recipe (or its
+//! chain of stages), SPEC §3, written where the recipe's `norm_stats` points unless `--out` says
+//! otherwise. Unreadable episodes are reported and skipped.
 
 use std::process::ExitCode;
 
@@ -20,6 +21,13 @@ pub fn run(a: StatsArgs) -> anyhow::Result<ExitCode> {
         ProgressStyle::with_template("statistics [{bar:30}] {pos}/{len} episodes ({eta})")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
+    let out = a
+        .out
+        .or_else(|| recipe.norm_stats.clone())
+        .unwrap_or_else(|| "norm_stats.json".into());
+    if let Some(parent) = out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    }
     let report = pooled_stats(&entries, recipe.action_hz, k, &bar)?;
     for s in &report.skipped {
         eprintln!(
@@ -31,11 +39,11 @@ pub fn run(a: StatsArgs) -> anyhow::Result<ExitCode> {
     }
     report
         .stats
-        .save(&a.out)
-        .with_context(|| format!("writing {}", a.out.display()))?;
+        .save(&out)
+        .with_context(|| format!("writing {}", out.display()))?;
     println!(
         "{}",
-        serde_json::json!({"out": a.out.display().to_string(), "samples": report.samples, "skipped": report.skipped.len()})
+        serde_json::json!({"out": out.display().to_string(), "samples": report.samples, "skipped": report.skipped.len()})
     );
     Ok(ExitCode::SUCCESS)
 }

@@ -87,10 +87,8 @@ impl BridgePolicy {
         for p in prev.iter().flatten() {
             p.validate(self.cfg.horizon)?;
         }
-        let prefixes = requests
-            .iter()
-            .map(|r| self.prefix(&r.views, r.prompt))
-            .collect::<Result<Vec<_>>>()?;
+        let batch: Vec<(&[&[u8]], &str)> = requests.iter().map(|r| (r.views.as_slice(), r.prompt)).collect();
+        let prefixes = self.prefixes(&batch)?;
         let (ctx, _) = self.context(&prefixes)?;
         let b = requests.len();
         let exec: ComponentSet = [Component::Eef6d, Component::Gripper].into_iter().collect();

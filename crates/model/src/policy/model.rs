@@ -129,6 +129,30 @@ impl BridgePolicy {
         Ok(self.prompt_prefix(views, prompt, None)?.0)
     }
 
+    /// The prefixes of a batch of samples (views and instruction each), with one vision-tower pass
+    /// over every sample's views: the same prefixes as [`BridgePolicy::prefix`] one at a time (images
+    /// attend only within themselves), in a few large products instead of many small ones.
+    pub fn prefixes(&self, samples: &[(&[&[u8]], &str)]) -> crate::Result<Vec<Prefix>> {
+        let all: Vec<&[u8]> = samples.iter().flat_map(|(views, _)| views.iter().copied()).collect();
+        let (feats, grids) = self.image_features(&all)?;
+        let mut out = Vec::with_capacity(samples.len());
+        let (mut image, mut row) = (0, 0);
+        for (views, prompt) in samples {
+            let own = &grids[image..image + views.len()];
+            image += views.len();
+            let per_image = self.tokens_per_image(own);
+            let rows: usize = per_image.iter().sum();
+            let f = match &feats {
+                Some(f) if rows > 0 => Some(f.narrow(0, row, rows)?),
+                _ => None,
+            };
+            row += rows;
+            let ids = self.chat.prompt_ids(&per_image, prompt)?;
+            out.push(self.vlm.prefix_with_features(&ids, f.as_ref(), own)?);
+        }
+        Ok(out)
+    }
+
     /// A vision-language co-training sample (SPEC §5): the user turn holding `images` (each
     /// `image_size² × 3`, letterboxed) and `question`, then `answer` and `<|im_end|>` as the assistant's
     /// reply. The labels (one per prefix position, for [`BridgePolicy::next_token_loss`]) mark the reply's
@@ -164,26 +188,33 @@ impl BridgePolicy {
         prompt: &str,
         reply: Option<&[u32]>,
     ) -> crate::Result<(Prefix, usize)> {
+        let (feats, grids) = self.image_features(views)?;
+        let mut ids = self.chat.prompt_ids(&self.tokens_per_image(&grids), prompt)?;
+        let prompt_len = ids.len();
+        ids.extend_from_slice(reply.unwrap_or_default());
+        Ok((
+            self.vlm.prefix_with_features(&ids, feats.as_ref(), &grids)?,
+            prompt_len,
+        ))
+    }
+
+    /// The vision tower's output for `views` (each letterboxed to `image_size²`), in one pass, and their
+    /// grids; nothing for no views (a text-only VL record has no pixels at all).
+    fn image_features(&self, views: &[&[u8]]) -> crate::Result<(Option<Tensor>, Vec<[usize; 3]>)> {
+        if views.is_empty() {
+            return Ok((None, Vec::new()));
+        }
         let s = self.cfg.image_size;
         let images = views
             .iter()
             .map(|v| self.processor.preprocess(v, s, s))
             .collect::<crate::Result<Vec<_>>>()?;
-        // A text-only sample (a VL record without images) has no pixels at all.
-        let (px, grids) = if images.is_empty() {
-            (None, Vec::new())
-        } else {
-            let (px, grids) = self.processor.batch(&images, &self.device())?;
-            (Some(px), grids)
-        };
-        let per_image: Vec<usize> = grids
-            .iter()
-            .map(|g| self.vlm.config().tokens_per_image(*g))
-            .collect();
-        let mut ids = self.chat.prompt_ids(&per_image, prompt)?;
-        let prompt_len = ids.len();
-        ids.extend_from_slice(reply.unwrap_or_default());
-        Ok((self.vlm.prefix(&ids, px.as_ref(), &grids)?, prompt_len))
+        let (px, grids) = self.processor.batch(&images, &self.device())?;
+        Ok((Some(self.vlm.vision.forward(&px, &grids)?), grids))
+    }
+
+    fn tokens_per_image(&self, grids: &[[usize; 3]]) -> Vec<usize> {
+        grids.iter().map(|g| self.vlm.config().tokens_per_image(*g)).collect()
     }
 
     /// Runs a batch of prefixes through the LLM once: their per-layer K/V for the suffix, and the final

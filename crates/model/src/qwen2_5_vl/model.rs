@@ -104,6 +104,21 @@ impl Qwen25Vl {
         pixel_values: Option<&Tensor>,
         grids: &[[usize; 3]],
     ) -> Result<Prefix> {
+        let feats = match pixel_values {
+            Some(px) if !grids.is_empty() => Some(self.vision.forward(px, grids)?),
+            _ => None,
+        };
+        self.prefix_with_features(input_ids, feats.as_ref(), grids)
+    }
+
+    /// [`Qwen25Vl::prefix`] with the vision tower's output for this prompt's images already computed
+    /// (`(tokens of grids, hidden)`), so that one tower pass can serve a whole batch of prompts.
+    pub fn prefix_with_features(
+        &self,
+        input_ids: &[u32],
+        features: Option<&Tensor>,
+        grids: &[[usize; 3]],
+    ) -> Result<Prefix> {
         let device = self.device();
         let ids = Tensor::new(input_ids, &device)?;
         let text = self.text.embed(&ids)?; // (s, hidden)
@@ -122,9 +137,15 @@ impl Qwen25Vl {
                 got: format!("{}", image_rows.len()),
             });
         }
-        let embeds = match pixel_values {
-            Some(px) if !grids.is_empty() => {
-                let feats = self.vision.forward(px, grids)?; // (n_img, hidden)
+        let embeds = match features {
+            Some(feats) if !grids.is_empty() => {
+                if feats.dim(0)? != expected {
+                    return Err(ModelError::Shape {
+                        op: "Qwen25Vl::prefix_with_features",
+                        expected: format!("{expected} feature rows for grids {grids:?}"),
+                        got: format!("{:?}", feats.dims()),
+                    });
+                }
                 // Differentiable splice: gather from [text rows; image rows].
                 let s = input_ids.len();
                 let mut index: Vec<u32> = (0..s as u32).collect();
