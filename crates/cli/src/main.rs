@@ -1,10 +1,9 @@
 //! `bridgevla`: the command-line front end. Parsing lives in `args`, each subcommand's behaviour in
-//! `commands`, and the real work in the library crates; `main` only runs and reports.
+//! `commands`, and the real work in the library crates (the simulated pipeline in `bridgevla-pipeline`);
+//! `main` only runs and reports.
 
 mod args;
-mod checkpoint_policy;
 mod commands;
-mod status;
 
 use std::process::ExitCode;
 

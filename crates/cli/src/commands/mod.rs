@@ -4,14 +4,12 @@ use std::process::ExitCode;
 
 use crate::args::{Cli, Command};
 
-mod alignment;
 mod bench;
 mod client;
 mod convert;
 mod dataset;
 mod init;
 mod open_loop;
-mod pipeline;
 mod quickstart;
 mod serve;
 mod sim;

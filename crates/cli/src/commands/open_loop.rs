@@ -4,10 +4,10 @@
 use std::process::ExitCode;
 
 use bridgevla_data::recipe::DataEntry;
+use bridgevla_pipeline::CheckpointPolicy;
 use bridgevla_train::open_loop::OpenLoopConfig;
 
 use crate::args::OpenLoopArgs;
-use crate::checkpoint_policy::CheckpointPolicy;
 
 pub fn run(a: OpenLoopArgs) -> anyhow::Result<ExitCode> {
     let policy = CheckpointPolicy::load(&a.checkpoint, "checkpoint")?;

@@ -4,6 +4,7 @@
 use std::process::ExitCode;
 
 use anyhow::Context;
+use bridgevla_pipeline::CheckpointPolicy;
 use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE, collect};
 use bridgevla_sim::eval::{EvalConfig, Protocol, evaluate};
 use bridgevla_sim::policy::{ExpertPolicy, Policy};
@@ -11,7 +12,6 @@ use bridgevla_sim::scene::Embodiment as SimEmbodiment;
 use bridgevla_sim::tasks::TaskKind;
 
 use crate::args::{CollectArgs, Embodiment, EvalArgs, EvalProtocol, SimCommand};
-use crate::checkpoint_policy::CheckpointPolicy;
 
 pub fn run(cmd: SimCommand) -> anyhow::Result<ExitCode> {
     match cmd {

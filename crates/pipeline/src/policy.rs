@@ -1,17 +1,23 @@
 //! A policy checkpoint driving the simulated benchmark: the sim's [`Policy`] trait on top of the model's
 //! batched prediction, with every view letterboxed by the data layer's function (as in training and
-//! serving) and the checkpoint's statistics undoing the normalization.
+//! serving) and the checkpoint's statistics undoing the normalization. Three views of any size
+//! `(height, width, 3)` in, one chunk `eef6d: (horizon, 12)` + `gripper: (horizon, 2)` out.
 
 use std::path::Path;
 
-use anyhow::Context;
-use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
+use bridgevla_actions::{ChunkErrorReport, NormMode, NormStatsFile, Normalizer};
 use bridgevla_data::image::square_view;
+use bridgevla_data::recipe::DataEntry;
 use bridgevla_model::policy::{BridgePolicy, ChunkRequest, PredictedChunk, inference_policy};
 use bridgevla_sim::policy::{ActionChunk, EpisodeContext, Observation, Policy};
 use bridgevla_sim::render::Rgb;
 use bridgevla_sim::{Result as SimResult, SimError};
+use bridgevla_train::open_loop::{OpenLoopConfig, open_loop_error};
 
+use crate::error::{PipelineError, Result};
+
+/// A checkpoint as the simulator's [`Policy`]; each trial reseeds its flow-matching noise from the
+/// trial's seed.
 pub struct CheckpointPolicy {
     name: String,
     policy: BridgePolicy,
@@ -22,11 +28,18 @@ pub struct CheckpointPolicy {
 
 impl CheckpointPolicy {
     /// `dir` is a checkpoint folder or a training run folder (its newest checkpoint).
-    pub fn load(dir: &Path, name: &str) -> anyhow::Result<Self> {
-        let dir = &bridgevla_train::trainer::resolve_checkpoint(dir)?;
-        let device = bridgevla_model::default_device().context("opening the compute device")?;
-        let policy = inference_policy(dir, &device).with_context(|| format!("loading {}", dir.display()))?;
-        let stats = NormStatsFile::load_from_dir(dir).context("loading norm_stats.json")?;
+    pub fn load(dir: &Path, name: &str) -> Result<Self> {
+        let dir = &bridgevla_train::trainer::resolve_checkpoint(dir)
+            .map_err(|e| PipelineError::Checkpoint(Box::new(e)))?;
+        let device = bridgevla_model::default_device().map_err(PipelineError::Device)?;
+        let policy = inference_policy(dir, &device).map_err(|source| PipelineError::LoadPolicy {
+            path: dir.clone(),
+            source,
+        })?;
+        let stats = NormStatsFile::load_from_dir(dir).map_err(|source| PipelineError::NormStats {
+            path: dir.clone(),
+            source,
+        })?;
         Ok(CheckpointPolicy {
             name: name.to_string(),
             policy,
@@ -37,13 +50,14 @@ impl CheckpointPolicy {
     }
 
     /// The open-loop error of this checkpoint's chunks on the recorded episodes of `entry`.
-    pub fn open_loop(
-        &self,
-        entry: &bridgevla_data::recipe::DataEntry,
-        cfg: &bridgevla_train::open_loop::OpenLoopConfig,
-    ) -> anyhow::Result<bridgevla_actions::ChunkErrorReport> {
-        bridgevla_train::open_loop::open_loop_error(&self.policy, &self.normalizer, entry, cfg)
-            .with_context(|| format!("open-loop error of {} on {}", self.name, entry.path.display()))
+    pub fn open_loop(&self, entry: &DataEntry, cfg: &OpenLoopConfig) -> Result<ChunkErrorReport> {
+        open_loop_error(&self.policy, &self.normalizer, entry, cfg).map_err(|source| {
+            PipelineError::OpenLoop {
+                policy: self.name.clone(),
+                dataset: entry.path.clone(),
+                source: Box::new(source),
+            }
+        })
     }
 
     fn square(&self, img: &Rgb) -> Vec<u8> {

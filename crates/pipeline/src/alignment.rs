@@ -2,18 +2,75 @@
 //! (executed from the current end-effector poses, then seen from the same camera) projected onto the head
 //! view at the first frame of evaluation episodes. If the two action spaces are bound, the two trajectories
 //! coincide; the mean pixel distance between them measures it.
+//!
+//! [`AlignmentProbe`] wraps a [`CheckpointPolicy`] for an evaluation; [`align`] is the pipeline's
+//! alignment phase for one run (two trials per evaluation task, cached in `alignment/<run>/alignment.json`
+//! with the images beside it).
 
 use std::path::{Path, PathBuf};
 
 use bridgevla_actions::{execute_eef6d, wrist3d_positions};
 use bridgevla_data::image::{RgbImage, encode_png, resize_bilinear};
+use bridgevla_sim::eval::{EvalConfig, evaluate};
 use bridgevla_sim::policy::{ActionChunk, EpisodeContext, Observation, Policy};
 use bridgevla_sim::render::intrinsics;
 use bridgevla_sim::scene::HEAD_FOVY_DEG;
 use bridgevla_sim::{Result as SimResult, SimError};
 use nalgebra::Vector3;
+use serde_json::json;
 
-use crate::checkpoint_policy::CheckpointPolicy;
+use crate::error::{PipelineError, Result};
+use crate::folder::{self, OutputFolder};
+use crate::policy::CheckpointPolicy;
+use crate::progress::Phase;
+use crate::scale::Scale;
+
+/// One run's alignment, as the report shows it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Alignment {
+    /// Mean pixel distance between the projected wrist3d and eef6d (`None`: nothing was in view).
+    pub mean_px: Option<f64>,
+    /// The images, relative to the output folder (`alignment/<run>/alignment_00.png`, ...), sorted.
+    pub images: Vec<String>,
+}
+
+/// The alignment phase for run `name` at `scale`, resuming from `alignment/<name>/alignment.json`.
+pub fn align(out: &OutputFolder, scale: &Scale, name: &str) -> Result<Alignment> {
+    let dir = out.alignment(name);
+    let cached = dir.join("alignment.json");
+    if !cached.exists() {
+        let cfg = EvalConfig {
+            tasks: scale.tasks.clone(),
+            trials: 2,
+            image_size: scale.image_size,
+            seed: scale.seed + 7,
+            ..EvalConfig::default()
+        };
+        let policy = CheckpointPolicy::load(&out.run(name), name)?;
+        let mut probe = AlignmentProbe::new(policy, &dir);
+        let phase = Phase::spinner(
+            &format!("alignment {name}"),
+            &format!("{{spinner}} projecting {name}'s wrist3d and eef6d ({{elapsed}})"),
+        );
+        evaluate(&cfg, &mut probe).map_err(|source| PipelineError::Alignment {
+            run: name.into(),
+            source,
+        })?;
+        phase.finish_and_clear();
+        folder::write(&cached, json!({ "mean_px": probe.mean_distance() }).to_string())?;
+    }
+    let v: serde_json::Value =
+        serde_json::from_str(&folder::read(&cached)?).map_err(PipelineError::json("reading", &cached))?;
+    let images = folder::pngs(&dir)
+        .unwrap_or_default()
+        .into_iter()
+        .map(|n| format!("alignment/{name}/{n}"))
+        .collect();
+    Ok(Alignment {
+        mean_px: v["mean_px"].as_f64(),
+        images,
+    })
+}
 
 /// Wraps a checkpoint: at each trial's first frame it also draws `wrist3d` and writes the projection.
 pub struct AlignmentProbe {

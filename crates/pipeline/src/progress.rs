@@ -1,6 +1,18 @@
-//! Plain status lines for long work whose output is not a terminal (a log file, CI): the progress bars
-//! draw nothing there, so every 30 s (`BRIDGEVLA_STATUS_SECS` to change it) one line goes to stderr with
-//! the phase, position, the bar's message (loss, rate) and the time left.
+//! What a long phase shows: a progress bar or spinner on a terminal ([`train_bar`], [`Phase`]), and off
+//! one (a log file, CI), where the bars draw nothing, a plain [`StatusLine`] every 30 s
+//! (`BRIDGEVLA_STATUS_SECS` to change it) on stderr with the phase, position, the bar's message (loss,
+//! rate) and the time left:
+//!
+//! ```
+//! use std::time::Duration;
+//! use bridgevla_pipeline::progress::line;
+//! let bar = indicatif::ProgressBar::hidden();
+//! bar.set_length(300);
+//! bar.set_position(120);
+//! bar.set_message("loss 0.1234");
+//! let l = line("stage2_cotrain", &bar, Duration::from_secs(65));
+//! assert!(l.starts_with("[status] stage2_cotrain: step 120/300 loss 0.1234 (0:01:05 elapsed, "), "{l}");
+//! ```
 
 use std::io::IsTerminal;
 use std::sync::Arc;
@@ -8,7 +20,51 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use indicatif::ProgressBar;
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// The bar every training run shows: step, per-component losses, samples/s and ETA.
+pub fn train_bar(name: &str) -> ProgressBar {
+    let style = ProgressStyle::with_template(&format!(
+        "{name} [{{bar:25}}] {{pos}}/{{len}} {{msg}} (ETA {{eta}})"
+    ))
+    .unwrap_or_else(|_| ProgressStyle::default_bar())
+    .progress_chars("=> ");
+    ProgressBar::new(0).with_style(style)
+}
+
+/// A phase's bar (a spinner unless made with [`Phase::bar`]), and its plain status line off a terminal;
+/// both stop when it is dropped.
+pub struct Phase {
+    bar: ProgressBar,
+    _status: StatusLine,
+}
+
+impl Phase {
+    /// A ticking spinner drawn from `template` (indicatif's), for work without a known length.
+    pub fn spinner(phase: &str, template: &str) -> Self {
+        let bar = ProgressBar::new_spinner().with_style(
+            ProgressStyle::with_template(template).unwrap_or_else(|_| ProgressStyle::default_spinner()),
+        );
+        bar.enable_steady_tick(Duration::from_millis(200));
+        Self::bar(phase, bar)
+    }
+
+    /// `bar`, whose length and position the work sets.
+    pub fn bar(phase: &str, bar: ProgressBar) -> Self {
+        Phase {
+            _status: StatusLine::start(&bar, phase),
+            bar,
+        }
+    }
+
+    pub fn progress(&self) -> &ProgressBar {
+        &self.bar
+    }
+
+    pub fn finish_and_clear(&self) {
+        self.bar.finish_and_clear();
+    }
+}
 
 /// Prints `bar`'s state periodically while alive; does nothing on a terminal.
 pub struct StatusLine {

@@ -1,0 +1,59 @@
+//! The evaluation phase: a run's checkpoint closed-loop on the scale's evaluation tasks and
+//! pick-and-place, `trials` per task, each trial on its own held-out layout (layout seed = the scale's
+//! seed). The report lands in `eval/<run>` (`results.json`, `results.md`, and `report.json`, which a
+//! second invocation reads back instead of evaluating again); the run of [`STRIPS_RUN`] also writes
+//! rollout strips, which the report shows.
+
+use bridgevla_sim::eval::{EvalConfig, EvalReport, evaluate};
+
+use crate::collect::with_pick_place;
+use crate::error::{PipelineError, Result};
+use crate::folder::{self, OutputFolder};
+use crate::plan::Run;
+use crate::policy::CheckpointPolicy;
+use crate::progress::Phase;
+use crate::scale::Scale;
+
+/// The run whose evaluation writes head-view strips (`eval/<run>/strips`) for the report's rollouts.
+pub const STRIPS_RUN: &str = "stage3_fewshot";
+
+/// Evaluates `run` (or reads its cached report).
+pub fn evaluate_run(out: &OutputFolder, scale: &Scale, run: &Run) -> Result<EvalReport> {
+    let dir = out.eval(&run.name);
+    let cached = dir.join("report.json");
+    if cached.exists() {
+        let text = folder::read(&cached)?;
+        return serde_json::from_str(&text).map_err(PipelineError::json("reading", &cached));
+    }
+    let cfg = EvalConfig {
+        tasks: with_pick_place(scale),
+        trials: scale.trials,
+        image_size: scale.image_size,
+        strips: (run.name == STRIPS_RUN).then(|| dir.join("strips")),
+        seed: scale.seed,
+        layout_seed: scale.seed,
+        ..EvalConfig::default()
+    };
+    let phase = Phase::spinner(
+        &format!("evaluate {}", run.name),
+        &format!(
+            "{{spinner}} evaluating {} closed-loop: {} tasks × {} trials ({{elapsed}})",
+            run.name,
+            cfg.tasks.len(),
+            cfg.trials
+        ),
+    );
+    let failed = |source| PipelineError::Evaluate {
+        run: run.name.clone(),
+        source,
+    };
+    let mut policy = CheckpointPolicy::load(&out.run(&run.name), &run.name)?;
+    let report = evaluate(&cfg, &mut policy).map_err(failed)?;
+    phase.finish_and_clear();
+    report
+        .write(&dir, &run.name, run.stage.as_str())
+        .map_err(failed)?;
+    let text = serde_json::to_string(&report).map_err(PipelineError::json("encoding", &cached))?;
+    folder::write(&cached, text)?;
+    Ok(report)
+}
