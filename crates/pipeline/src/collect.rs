@@ -2,8 +2,9 @@
 //! (`data/sim/<name>`, [`DATASETS`]), vision-language questions from the scenes (`data/sim/vl`), and the
 //! normalization statistics pooled over every dataset (`runs/sim/norm_stats.json`, SPEC §3).
 //!
-//! Each dataset's layouts come from its own stream, `scale.seed + offset`, so that no two datasets (and
-//! no training layout and the evaluation's held-out layouts) share a layout.
+//! Each dataset's episodes are seeded from `scale.seed + offset` (episode seeds count up from it), so the
+//! datasets do not repeat each other's layouts; the evaluation's held-out layouts come from a stream of the
+//! simulator's that is disjoint from every training seed.
 //!
 //! ```
 //! use bridgevla_pipeline::collect::DATASETS;
@@ -12,7 +13,7 @@
 //! assert_eq!(DATASETS.map(|d| d.offset), [0, 10_000, 20_000, 30_000, 40_000]);
 //! ```
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use bridgevla_data::recipe::DataEntry;
 use bridgevla_data::stats::pooled_stats;
@@ -45,7 +46,7 @@ pub struct Dataset {
     pub tasks: Tasks,
     /// Episodes per task at a scale (0: not collected).
     pub episodes: fn(&Scale) -> usize,
-    /// Its layouts' stream: `scale.seed + offset`.
+    /// Its episodes are seeded from `scale.seed + offset`.
     pub offset: u64,
 }
 
@@ -88,7 +89,7 @@ pub const DATASETS: [Dataset; 5] = [
     },
 ];
 
-/// The VL questions' stream: `scale.seed + VL_OFFSET`.
+/// The VL questions' scenes are seeded from `scale.seed + VL_OFFSET`.
 pub const VL_OFFSET: u64 = 50_000;
 
 /// The scale's evaluation tasks followed by pick-and-place.
@@ -108,10 +109,10 @@ impl Tasks {
     }
 }
 
-/// Collects `episodes` episodes per task of `tasks` into `path` from scratch, then writes its `.done`
-/// marker (the summary).
+/// Collects `episodes` episodes per task of `tasks` into `path`, from scratch (whatever an interrupted
+/// collection left there is removed first).
 fn collect_into(
-    path: &std::path::Path,
+    path: &Path,
     embodiment: Embodiment,
     tasks: Vec<TaskKind>,
     episodes: usize,
@@ -134,7 +135,8 @@ fn collect_into(
     Ok(summary)
 }
 
-fn mark_done(path: &std::path::Path, summary: &CollectSummary) -> Result<()> {
+/// Marks `path` complete: its `.done` marker holds the collection's summary.
+fn mark_done(path: &Path, summary: &CollectSummary) -> Result<()> {
     let marker = done_marker(path);
     let text = serde_json::to_string(summary).map_err(PipelineError::json("encoding", &marker))?;
     folder::write(&marker, text)
@@ -241,7 +243,7 @@ pub fn statistics(out: &OutputFolder, scale: &Scale, datasets: &[PathBuf]) -> Re
 
 /// Collects the memorise rung's one robot episode of `task` into `path` (`seed`: its layout) unless
 /// complete; the episode's first expert attempt must have been kept, since the rung replays its layout.
-pub fn collect_memorise(path: &std::path::Path, task: TaskKind, seed: u64, image_size: u32) -> Result<()> {
+pub fn collect_memorise(path: &Path, task: TaskKind, seed: u64, image_size: u32) -> Result<()> {
     if done_marker(path).exists() {
         return Ok(());
     }
