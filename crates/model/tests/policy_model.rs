@@ -116,7 +116,9 @@ fn a_batch_of_prefixes_is_each_prefix_alone() {
         assert!(d < 1e-5, "sample {i}: batched prefix differs by {d}");
     }
     // The image rows really hold the images: another view changes the sample's prefix.
-    let other = policy.prefixes(&[(&[&b], "put the red cup into the bowl")]).unwrap();
+    let other = policy
+        .prefixes(&[(&[&b], "put the red cup into the bowl")])
+        .unwrap();
     let d = (&other[0].embeds - &batch[1].embeds)
         .unwrap()
         .abs()

@@ -133,7 +133,10 @@ impl BridgePolicy {
     /// over every sample's views: the same prefixes as [`BridgePolicy::prefix`] one at a time (images
     /// attend only within themselves), in a few large products instead of many small ones.
     pub fn prefixes(&self, samples: &[(&[&[u8]], &str)]) -> crate::Result<Vec<Prefix>> {
-        let all: Vec<&[u8]> = samples.iter().flat_map(|(views, _)| views.iter().copied()).collect();
+        let all: Vec<&[u8]> = samples
+            .iter()
+            .flat_map(|(views, _)| views.iter().copied())
+            .collect();
         let (feats, grids) = self.image_features(&all)?;
         let mut out = Vec::with_capacity(samples.len());
         let (mut image, mut row) = (0, 0);
@@ -214,7 +217,10 @@ impl BridgePolicy {
     }
 
     fn tokens_per_image(&self, grids: &[[usize; 3]]) -> Vec<usize> {
-        grids.iter().map(|g| self.vlm.config().tokens_per_image(*g)).collect()
+        grids
+            .iter()
+            .map(|g| self.vlm.config().tokens_per_image(*g))
+            .collect()
     }
 
     /// Runs a batch of prefixes through the LLM once: their per-layer K/V for the suffix, and the final
