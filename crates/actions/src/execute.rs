@@ -50,6 +50,16 @@ pub fn execute_eef6d(current: [&Pose; 2], chunk: &[f64]) -> Result<Vec<[Pose; 2]
         .collect())
 }
 
+/// Re-expresses an `eef6d` chunk (k×12, relative to the arm poses `old` of its anchor t') in the frame of
+/// the poses `new` (anchor t): `W[t]⁻¹ · W[t'] · a` per step and arm, as real-time chunking needs for the
+/// unexecuted remainder of the previous chunk.
+pub fn reexpress_eef6d(chunk: &[f64], old: [&Pose; 2], new: [&Pose; 2]) -> Result<Vec<f64>> {
+    Ok(execute_eef6d(old, chunk)?
+        .iter()
+        .flat_map(|targets| (0..2).flat_map(move |side| new[side].relative(&targets[side]).to_xyz_euler()))
+        .collect())
+}
+
 /// Wrist positions `[left, right]` in the head-camera frame at t for each step of a `wrist3d` chunk (k×6).
 pub fn wrist3d_positions(head: &Pose, wrists: [&Pose; 2], chunk: &[f64]) -> Result<Vec<[Vector3<f64>; 2]>> {
     check_rows("wrist3d chunk", chunk, 6)?;

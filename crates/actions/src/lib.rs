@@ -47,7 +47,7 @@ pub use chunk::{ActionChunk, eef6d_chunk, extract_chunk, gripper_chunk, is_sampl
 pub use chunk_error::{ChunkErrorReport, ChunkErrorSums};
 pub use component::{Component, ComponentSet};
 pub use error::{ActionError, Result};
-pub use execute::{execute_eef6d, wrist3d_positions};
+pub use execute::{execute_eef6d, reexpress_eef6d, wrist3d_positions};
 pub use normalize::{NormMode, NormStats, NormStatsFile, Normalization, Normalizer, StepStats};
 pub use pose::{ORTHONORMAL_TOLERANCE, Pose, PoseError};
 pub use resample::{Resampled, resample};

@@ -310,7 +310,8 @@ impl Normalizer {
     }
 
     /// The maps of a chunk of `horizon` steps, step-major (`horizon × dim`); `None` where the values
-    /// pass through.
+    /// pass through. Per-step statistics of k steps also map a shorter chunk, as the first steps of a
+    /// chunk (a real-time-chunking remainder becomes the new chunk's first steps).
     fn chunk_maps(&self, c: Component, horizon: usize) -> Result<Option<Vec<Map>>> {
         if c == Component::Gripper {
             let gripper = Map::Affine {
@@ -332,14 +333,14 @@ impl Normalizer {
         }
         match (self.stats.normalization, &s.per_step) {
             (Normalization::Pooled, _) => Ok(Some(self.maps(s, false).repeat(horizon))),
-            (Normalization::PerStep, Some(steps)) if steps.horizon() == horizon => Ok(Some(
+            (Normalization::PerStep, Some(steps)) if horizon <= steps.horizon() => Ok(Some(
                 (0..horizon)
                     .flat_map(|i| self.maps(&steps.step(i), true))
                     .collect(),
             )),
             (Normalization::PerStep, steps) => Err(ActionError::ShapeMismatch {
                 op: format!("normalize {c} per step"),
-                expected: format!("per-step statistics of {horizon} steps"),
+                expected: format!("per-step statistics of at least {horizon} steps"),
                 got: steps
                     .as_ref()
                     .map_or("none".into(), |s| format!("{} steps", s.horizon())),

@@ -154,10 +154,16 @@ fn the_file_records_its_normalization_and_rejects_what_does_not_fit() {
     let pooled = file.clone().with_normalization(Normalization::Pooled).unwrap();
     assert!(!pooled.to_json().contains("\"normalization\""));
 
-    // A chunk of another horizon cannot be normalized per step.
+    // A longer chunk than the statistics cover cannot be normalized per step ...
     let n = Normalizer::new(file.clone(), NormMode::Quantile);
     let err = n.normalize(Component::Wrist3d, &mut [0.0; 6 * 5]).unwrap_err();
     assert!(err.to_string().contains("4 steps"), "{err}");
+    // ... a shorter one (a real-time-chunking remainder) maps as the first steps of a chunk.
+    let full: Vec<f64> = (0..4 * 6).map(|i| 0.013 * i as f64 - 0.1).collect();
+    let (mut whole, mut head) = (full.clone(), full[..2 * 6].to_vec());
+    n.normalize(Component::Wrist3d, &mut whole).unwrap();
+    n.normalize(Component::Wrist3d, &mut head).unwrap();
+    assert_eq!(head, whole[..2 * 6]);
 
     // Per-step normalization without per-step statistics names the component.
     let mut bare = file.clone();

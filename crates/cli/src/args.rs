@@ -336,9 +336,21 @@ pub struct EvalArgs {
     /// Seeds the policy's own randomness (flow-matching noise), not the layouts.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Real-time chunking in the loop: `soft` draws each chunk constrained towards the unexecuted
+    /// remainder of the previous one (as `serve` does with `prev_actions` and `"inpaint": "soft"`).
+    #[arg(long, value_enum, default_value_t = EvalInpaint::None)]
+    pub inpaint: EvalInpaint,
     /// Print the report as one JSON object as the last line (after the Markdown table).
     #[arg(long)]
     pub json: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EvalInpaint {
+    /// Every chunk drawn afresh.
+    None,
+    /// The previous chunk's remainder pulls the new one with decaying weights.
+    Soft,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

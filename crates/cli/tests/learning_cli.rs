@@ -126,4 +126,23 @@ fn a_tiny_policy_fits_its_demonstrations_and_a_shuffled_control_does_not() {
     assert!(g_fit >= GRIP_FIT, "fitted grippers {g_fit}");
     assert!(g_shuffled < GRIP_SHUFFLED, "shuffled grippers {g_shuffled}");
     assert!(e_fit < e_shuffled, "fitted {e_fit} vs shuffled {e_shuffled}");
+
+    // Real-time chunking in the loop, on a per-step checkpoint: each remainder (fewer steps than the
+    // statistics cover) is normalized as the first steps of the next chunk.
+    let text = ok(bin()
+        .args([
+            "eval",
+            "--tasks",
+            "close_microwave",
+            "--trials",
+            "1",
+            "--protocol",
+            "train",
+        ])
+        .args(["--inpaint", "soft", "--json", "--checkpoint"])
+        .arg(dir.join("fit"))
+        .arg("--out")
+        .arg(dir.join("eval")));
+    let report: serde_json::Value = serde_json::from_str(text.lines().last().unwrap_or_default()).unwrap();
+    assert_eq!(report["trials"].as_array().map(Vec::len), Some(1), "{report}");
 }

@@ -21,7 +21,7 @@
 
 use std::collections::BTreeMap;
 
-use bridgevla_actions::{ActionError, Pose, execute_eef6d};
+use bridgevla_actions::{ActionError, Pose, reexpress_eef6d};
 
 /// One prediction for one control step.
 #[derive(Debug, Clone)]
@@ -100,17 +100,10 @@ pub fn reexpress_remainder(
         .chunks_exact(14)
         .flat_map(|r| r[..12].iter().map(|&v| v as f64))
         .collect();
-    let absolute = execute_eef6d(old, &eef)?;
+    let moved = reexpress_eef6d(&eef, old, new)?;
     let mut out = Vec::with_capacity(remainder.len());
-    for (row, targets) in remainder.chunks_exact(14).zip(absolute) {
-        for side in 0..2 {
-            out.extend(
-                new[side]
-                    .relative(&targets[side])
-                    .to_xyz_euler()
-                    .map(|v| v as f32),
-            );
-        }
+    for (row, eef) in remainder.chunks_exact(14).zip(moved.chunks_exact(12)) {
+        out.extend(eef.iter().map(|&v| v as f32));
         out.extend_from_slice(&row[12..]);
     }
     Ok(out)

@@ -4,6 +4,7 @@
 use std::process::ExitCode;
 
 use anyhow::Context;
+use bridgevla_model::policy::InpaintMask;
 use bridgevla_pipeline::CheckpointPolicy;
 use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE, collect};
 use bridgevla_sim::eval::{EvalConfig, Protocol, evaluate};
@@ -11,7 +12,7 @@ use bridgevla_sim::policy::{ExpertPolicy, Policy};
 use bridgevla_sim::scene::Embodiment as SimEmbodiment;
 use bridgevla_sim::tasks::TaskKind;
 
-use crate::args::{CollectArgs, Embodiment, EvalArgs, EvalProtocol, SimCommand};
+use crate::args::{CollectArgs, Embodiment, EvalArgs, EvalInpaint, EvalProtocol, SimCommand};
 
 pub fn run(cmd: SimCommand) -> anyhow::Result<ExitCode> {
     match cmd {
@@ -67,7 +68,12 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
             .checkpoint
             .file_name()
             .map_or("policy".into(), |n| n.to_string_lossy().into_owned());
-        (Box::new(CheckpointPolicy::load(&a.checkpoint, &name)?), name)
+        let policy = CheckpointPolicy::load(&a.checkpoint, &name)?;
+        let policy = match a.inpaint {
+            EvalInpaint::None => policy,
+            EvalInpaint::Soft => policy.with_inpainting(InpaintMask::Soft),
+        };
+        (Box::new(policy), name)
     };
     let report = evaluate(&cfg, policy.as_mut()).context("evaluating")?;
     report
