@@ -152,7 +152,7 @@ impl CheckpointPolicy {
             self.last = Some(LastChunk {
                 eef6d: chunk.eef6d.clone(),
                 gripper: chunk.gripper.clone(),
-                poses: obs.eef.clone(),
+                poses: obs.eef,
                 frame: obs.frame,
             });
         }
@@ -205,15 +205,15 @@ mod tests {
         let last = LastChunk {
             eef6d: (0..k * 12).map(|i| 0.01 * (i % 7) as f64).collect(),
             gripper: (0..k * 2).map(|i| (i % 3) as f64 / 2.0).collect(),
-            poses: poses.clone(),
+            poses,
             frame: 10,
         };
         let moved = [
-            &poses[0] * &Pose::from_xyz_euler([0.02, 0.0, -0.01], [0.0, 0.05, 0.0]),
-            &poses[1] * &Pose::from_xyz_euler([0.0, 0.01, 0.0], [0.02, 0.0, 0.0]),
+            poses[0] * Pose::from_xyz_euler([0.02, 0.0, -0.01], [0.0, 0.05, 0.0]),
+            poses[1] * Pose::from_xyz_euler([0.0, 0.01, 0.0], [0.02, 0.0, 0.0]),
         ];
         let images = [Rgb::black(0, 0), Rgb::black(0, 0), Rgb::black(0, 0)];
-        let (eef6d, gripper) = remainder(&last, &observation(&images, moved.clone(), 13))
+        let (eef6d, gripper) = remainder(&last, &observation(&images, moved, 13))
             .unwrap()
             .unwrap();
         // One step is left: the same world targets, relative to the new poses.
