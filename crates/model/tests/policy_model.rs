@@ -41,6 +41,17 @@ fn noise(b: usize, k: usize, seed: f32) -> [Tensor; 3] {
     [t(6, seed), t(12, seed + 1.0), t(2, seed + 2.0)]
 }
 
+fn max_abs_diff(a: &Tensor, b: &Tensor) -> f32 {
+    (a - b)
+        .unwrap()
+        .abs()
+        .unwrap()
+        .max_all()
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
 #[test]
 fn views_and_prompt_become_a_chunk_and_padding_changes_nothing() {
     let (_vm, policy) = tiny();
@@ -75,14 +86,7 @@ fn views_and_prompt_become_a_chunk_and_padding_changes_nothing() {
     let n = noise(2, k, 0.0).map(|t| t.narrow(0, 0, 1).unwrap());
     let alone = policy.sample(&ctx0, &n, targets).unwrap();
     for c in 1..3 {
-        let d = (both[c].narrow(0, 0, 1).unwrap() - &alone[c])
-            .unwrap()
-            .abs()
-            .unwrap()
-            .max_all()
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let d = max_abs_diff(&both[c].narrow(0, 0, 1).unwrap(), &alone[c]);
         assert!(d < 1e-5, "component {c}: padded batch differs by {d}");
     }
 }
@@ -105,28 +109,14 @@ fn a_batch_of_prefixes_is_each_prefix_alone() {
         let alone = policy.prefix(views, prompt).unwrap();
         assert_eq!(batch[i].positions, alone.positions, "sample {i}");
         assert_eq!(batch[i].next_position, alone.next_position, "sample {i}");
-        let d = (&batch[i].embeds - &alone.embeds)
-            .unwrap()
-            .abs()
-            .unwrap()
-            .max_all()
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let d = max_abs_diff(&batch[i].embeds, &alone.embeds);
         assert!(d < 1e-5, "sample {i}: batched prefix differs by {d}");
     }
     // The image rows really hold the images: another view changes the sample's prefix.
     let other = policy
         .prefixes(&[(&[&b], "put the red cup into the bowl")])
         .unwrap();
-    let d = (&other[0].embeds - &batch[1].embeds)
-        .unwrap()
-        .abs()
-        .unwrap()
-        .max_all()
-        .unwrap()
-        .to_scalar::<f32>()
-        .unwrap();
+    let d = max_abs_diff(&other[0].embeds, &batch[1].embeds);
     assert!(d > 1e-4, "the view does not reach the prefix");
 }
 
@@ -244,14 +234,7 @@ fn init_takes_the_vlm_from_hub_folders_in_both_layouts() {
             .unwrap();
         let vars = bundle.varmap.data().lock().unwrap();
         let got = vars["model.layers.0.self_attn.q_proj.weight"].as_tensor();
-        let d = (got - want.to_dtype(DType::F32).unwrap())
-            .unwrap()
-            .abs()
-            .unwrap()
-            .max_all()
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap();
+        let d = max_abs_diff(got, &want.to_dtype(DType::F32).unwrap());
         assert_eq!(d, 0.0, "{folder:?}");
         assert!(vars.keys().any(|k| k.starts_with("action.expert.")));
     }
