@@ -7,9 +7,11 @@
 //! above the fitted policy's.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use serde_json::Value;
+
+mod common;
+use common::{bin, ok};
 
 /// Measured on an AMD EPYC (Zen 3, AVX2; the same bits in the release and test builds): initialisation
 /// 12.3 cm; fitted 3.4 cm (3.6×), grippers 97.6 %; shuffled 4.5 cm (2.75×), grippers 74.3 %. The thresholds leave room on either side for other CPUs'
@@ -17,20 +19,6 @@ use serde_json::Value;
 const FACTOR: f64 = 2.5;
 const GRIP_FIT: f64 = 0.9;
 const GRIP_SHUFFLED: f64 = 0.85;
-
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_bridgevla"))
-}
-
-fn ok(cmd: &mut Command) -> String {
-    let out = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{cmd:?} failed:\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
 
 fn recipe(dir: &Path, name: &str, data: &Path, init: &Path, shuffle: bool) -> PathBuf {
     let path = dir.join(format!("{name}.toml"));

@@ -59,7 +59,14 @@ pub fn open_loop_error(
     let batch = cfg.batch.max(1);
     let mut sums = ChunkErrorSums::default();
     let mut pending = Vec::with_capacity(batch);
+    // Each batch's noise is seeded by the samples compared before it.
     let mut done = 0;
+    let mut flush = |pending: &mut Vec<Sample>, sums: &mut ChunkErrorSums| -> Result<()> {
+        compare(policy, normalizer, pending, cfg.seed.wrapping_add(done), sums)?;
+        done += pending.len() as u64;
+        pending.clear();
+        Ok(())
+    };
     for &e in &episodes {
         for t in (0..reader.steps(0, e)?).step_by(cfg.stride.max(1)) {
             let Some(sample) = reader.sample_at(0, e, t)? else {
@@ -73,26 +80,12 @@ pub fn open_loop_error(
             }
             pending.push(sample);
             if pending.len() == batch {
-                compare(
-                    policy,
-                    normalizer,
-                    &pending,
-                    cfg.seed.wrapping_add(done),
-                    &mut sums,
-                )?;
-                done += batch as u64;
-                pending.clear();
+                flush(&mut pending, &mut sums)?;
             }
         }
     }
     if !pending.is_empty() {
-        compare(
-            policy,
-            normalizer,
-            &pending,
-            cfg.seed.wrapping_add(done),
-            &mut sums,
-        )?;
+        flush(&mut pending, &mut sums)?;
     }
     sums.report()
         .ok_or_else(|| TrainError::Config(format!("{}: no step to compare", entry.path.display())))
