@@ -13,6 +13,7 @@
 //! - [`execute_eef6d`] — the inverse for execution, `W[t]·a_i`.
 //! - [`resample`] — a track at the recipe's `action_hz`.
 //! - [`ChunkErrorSums`] — open-loop error of predicted chunks against recorded ones, beside the recorded motion.
+//! - [`robot_state`] — the optional proprioceptive state input (end-effector poses and grippers).
 //! - [`rng`] — counter-based randomness keyed by (seed, step, sample, repeat) for noise, τ and target draws.
 //! - [`StatsAccumulator`], [`NormStatsFile`], [`Normalizer`] — pooled, mergeable statistics and the quantile /
 //!   z-score transforms, stored as `norm_stats.json`.
@@ -39,6 +40,7 @@ mod pose;
 mod resample;
 pub mod rng;
 mod sketch;
+mod state;
 mod stats;
 mod supervision;
 mod track;
@@ -52,6 +54,7 @@ pub use normalize::{NormMode, NormStats, NormStatsFile, Normalization, Normalize
 pub use pose::{ORTHONORMAL_TOLERANCE, Pose, PoseError};
 pub use resample::{Resampled, resample};
 pub use sketch::{QuantileSketch, RELATIVE_ACCURACY};
+pub use state::{STATE_DIM, robot_state};
 pub use stats::{ComponentStats, StatsAccumulator};
 pub use supervision::{HandToGripper, HumanActions, SourceKind, Supervision, WristViews};
 pub use track::PoseTrack;

@@ -116,6 +116,16 @@ pub struct CollectArgs {
     pub out: PathBuf,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Robot: recovery demonstrations. Each run is pushed off the expert's plan once, in free space,
+    /// and recorded from the push on, the offset decaying back to the plan over 10 frames.
+    #[arg(long)]
+    pub perturb: bool,
+    /// Largest push of an effector, metres (with `--perturb`).
+    #[arg(long, default_value_t = 0.03)]
+    pub perturb_translation: f64,
+    /// Largest rotation of an effector, radians (with `--perturb`).
+    #[arg(long, default_value_t = 0.1)]
+    pub perturb_rotation: f64,
 }
 
 #[derive(Debug, Args)]
@@ -340,6 +350,10 @@ pub struct EvalArgs {
     /// remainder of the previous one (as `serve` does with `prev_actions` and `"inpaint": "soft"`).
     #[arg(long, value_enum, default_value_t = EvalInpaint::None)]
     pub inpaint: EvalInpaint,
+    /// Scale of the sampler's starting noise (default: the checkpoint's, normally 1); 0 draws the
+    /// deterministic chunk that starts from the flow's mean.
+    #[arg(long)]
+    pub noise_scale: Option<f64>,
     /// Print the report as one JSON object as the last line (after the Markdown table).
     #[arg(long)]
     pub json: bool,

@@ -138,6 +138,25 @@ fn bad_arguments_fail_with_a_message() {
     ]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("octopus"));
+    // Recovery demonstrations are for the robot, and a negative temperature means nothing.
+    let out = bridgevla(&[
+        "sim",
+        "collect",
+        "--embodiment",
+        "human_lab",
+        "--tasks",
+        "open_drawer",
+        "--episodes",
+        "1",
+        "--perturb",
+        "--out",
+        "x",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("robot embodiment"));
+    let out = bridgevla(&["eval", "--checkpoint", "x", "--noise-scale=-1"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--noise-scale"));
 }
 
 /// `eval --json`'s last line is the report; `--layout-seed` and `--protocol` reach it.

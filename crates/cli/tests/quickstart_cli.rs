@@ -123,6 +123,7 @@ fn study_trains_every_comparison_and_projects_the_alignment() {
         "stage1_to_stage3",
         "upper_bound",
         "bc_upper_bound",
+        "bc_state",
     ] {
         assert!(names.contains(run), "{run} was not evaluated: {names:?}");
     }
@@ -154,5 +155,8 @@ fn study_trains_every_comparison_and_projects_the_alignment() {
     let flat = recipe.replace(char::is_whitespace, "");
     assert!(flat.contains("supervise=[\"eef6d\",\"gripper\""), "{recipe}");
     assert!(recipe.contains("normalization = \"per_step\""), "{recipe}");
+    // The state ablation is that run with the state input, and its checkpoint says so.
+    let recipe = std::fs::read_to_string(out.join("runs/sim/bc_state/recipe.toml")).unwrap();
+    assert!(recipe.contains("state_input = true"), "{recipe}");
     assert!(out.join("alignment/stage2_cotrain/alignment_00.png").exists());
 }

@@ -1,6 +1,6 @@
 //! `bridgevla train` end to end on simulated data: a run killed with SIGKILL and resumed ends with the same
 //! bytes as an uninterrupted run (weights, optimizer state, logged losses); two local ranks all-reducing
-//! over TCP match one process with the combined batch.
+//! over TCP match one process with the combined batch. Both runs use image augmentation and the state input.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -46,6 +46,9 @@ fn overrides(data: &Path, out: &Path, steps: u64, batch: usize) -> Vec<String> {
         "log_every=1".into(),
         "checkpoint.every=5".into(),
         "checkpoint.keep_last=10".into(),
+        // Augmentation and the state input ride along: both must resume and split across ranks exactly.
+        "augment={shift = 2, brightness = 0.1, contrast = 0.1}".into(),
+        "state_input=true".into(),
         format!("data=[{{path = {:?}}}]", data.display().to_string()),
         format!("out={:?}", out.display().to_string()),
     ]

@@ -32,6 +32,7 @@
 //! # Ok::<(), bridgevla_data::DataError>(())
 //! ```
 
+pub mod augment;
 pub mod capture;
 pub mod chunks;
 pub mod convert;

@@ -20,10 +20,11 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 
 use bridgevla_actions::{
-    ActionChunk, Component, ComponentSet, HandToGripper, HumanActions, Normalizer, PoseTrack, WristViews,
-    extract_chunk, resample,
+    ActionChunk, Component, ComponentSet, HandToGripper, HumanActions, Normalizer, PoseTrack, STATE_DIM,
+    WristViews, extract_chunk, resample, robot_state,
 };
 
+use crate::augment::Augment;
 use crate::chunks::{components_for, pose_track};
 use crate::episode::{Episode, SourceKind, View};
 use crate::error::{DataError, Result};
@@ -61,6 +62,8 @@ pub struct LoaderConfig {
     /// A control for learning tests: each sample's chunk comes from another, independent draw, so views
     /// and actions no longer belong together and nothing about them can be learned but the marginal.
     pub shuffle_targets: bool,
+    /// Image augmentation of every real view (default: none).
+    pub augment: Augment,
 }
 
 impl LoaderConfig {
@@ -82,6 +85,7 @@ impl LoaderConfig {
             human_actions: HumanActions::Bridging,
             hand_to_gripper: HandToGripper::default(),
             shuffle_targets: false,
+            augment: Augment::default(),
         }
     }
 }
@@ -101,6 +105,9 @@ pub struct Sample {
     /// Whether each view holds a real image.
     pub image_present: [bool; 3],
     pub chunk: ActionChunk,
+    /// The robot's proprioceptive state at the step ([`robot_state`]); `None` for human data, whose wrist
+    /// poses are not in a robot's base frame.
+    pub state: Option<[f32; STATE_DIM]>,
 }
 
 /// A batch of samples.
@@ -349,12 +356,21 @@ impl Shared {
             match img {
                 Some(img) => {
                     present[vi] = true;
-                    images.push(letterbox(&img, cfg.image_size));
+                    let mut img = letterbox(&img, cfg.image_size);
+                    cfg.augment.apply(&mut img, mix(cfg.seed ^ 0xA06E, g, vi as u64));
+                    images.push(img);
                 }
                 None => images.push(RgbImage::black(cfg.image_size, cfg.image_size)),
             }
         }
+        let state = match (kind, c.track.gripper()) {
+            (SourceKind::Robot, Some(grip)) => {
+                Some(robot_state(&c.track.left()[t], &c.track.right()[t], grip[t]))
+            }
+            _ => None,
+        };
         Ok(Some(Sample {
+            state,
             global_id: g,
             dataset: d,
             episode: e,

@@ -3,7 +3,8 @@
 
 use std::path::Path;
 
-use bridgevla_actions::{ComponentSet, WristViews, extract_chunk};
+use bridgevla_actions::{ComponentSet, WristViews, extract_chunk, robot_state};
+use bridgevla_data::augment::Augment;
 use bridgevla_data::chunks::{chunk_track, default_components};
 use bridgevla_data::episode::{Episode, FrameSource, SourceKind};
 use bridgevla_data::image::RgbImage;
@@ -179,8 +180,54 @@ fn views_and_chunks() {
             assert_eq!(s.image_present, [true, true, false]);
             assert!(s.chunk.eef6d.is_some() && s.chunk.gripper.is_some());
         }
+        // The proprioceptive state: the robot's poses and gripper at the sample's step; none for humans.
+        match s.dataset {
+            0 => assert!(s.state.is_none()),
+            _ => {
+                let g = track.gripper().unwrap()[s.step];
+                let want = robot_state(&track.left()[s.step], &track.right()[s.step], g);
+                assert_eq!(s.state, Some(want));
+            }
+        }
     }
     assert!(saw_h && saw_r);
+}
+
+#[test]
+fn augmentation_changes_the_real_views_only_and_is_deterministic() {
+    let f = fixture();
+    let entries = [f.human.clone(), f.robot.clone()];
+    let plain_cfg = LoaderConfig::new(16, 4, 40);
+    let mut aug_cfg = plain_cfg.clone();
+    aug_cfg.augment = Augment {
+        shift: 2,
+        brightness: 0.2,
+        contrast: 0.2,
+    };
+    let batch = |cfg: &LoaderConfig| {
+        Loader::new(&entries, cfg.clone(), None, 0)
+            .unwrap()
+            .next_batch()
+            .unwrap()
+    };
+    let (plain, aug, again) = (batch(&plain_cfg), batch(&aug_cfg), batch(&aug_cfg));
+    let mut changed = 0;
+    for ((p, a), b) in plain.samples.iter().zip(&aug.samples).zip(&again.samples) {
+        // The same draw, the same chunk; only the pixels differ.
+        assert_eq!((p.global_id, p.step, &p.chunk), (a.global_id, a.step, &a.chunk));
+        assert_eq!(a.images, b.images, "the augmentation is keyed by the sample");
+        for v in 0..3 {
+            if p.image_present[v] {
+                changed += usize::from(p.images[v] != a.images[v]);
+            } else {
+                assert!(
+                    a.images[v].data.iter().all(|&x| x == 0),
+                    "a blank view stays blank"
+                );
+            }
+        }
+    }
+    assert!(changed > 30, "only {changed} real views changed");
 }
 
 #[test]

@@ -66,6 +66,7 @@ fn predict(
         .map(|v| ChunkRequest {
             views: [v, &blank, &blank],
             prompt: "put the cup into the bowl",
+            state: None,
         })
         .collect();
     policy
@@ -129,6 +130,7 @@ fn without_a_remainder_predict_with_is_the_plain_sampler_bit_for_bit() {
         .map(|v| ChunkRequest {
             views: [v, &blank, &blank],
             prompt: "put the cup into the bowl",
+            state: None,
         })
         .collect();
     let n = normalizer();
@@ -274,6 +276,7 @@ fn malformed_remainders_are_refused_naming_the_key() {
     let reqs = [ChunkRequest {
         views: [&blank, &blank, &blank],
         prompt: "x",
+        state: None,
     }];
     let n = normalizer();
     let (eef, grip) = remainder(5, 0.0);

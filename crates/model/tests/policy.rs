@@ -59,7 +59,7 @@ fn fixture_in(attention: SuffixAttention, dtype: DType) -> Fixture {
         head_dim: 16,
         rms_eps: 1e-6,
     };
-    let suffix = SuffixModel::new(vb.pp("action"), dims, K, attention, mrope.clone()).unwrap();
+    let suffix = SuffixModel::new(vb.pp("action"), dims, K, attention, mrope.clone(), false).unwrap();
     Fixture {
         varmap,
         llm,
@@ -103,6 +103,7 @@ fn prefix_context(f: &Fixture, embeds: &Tensor, valid: Vec<Vec<bool>>) -> Prefix
         kv,
         valid,
         next_position: vec![P as u32; b],
+        state: None,
     }
 }
 
@@ -233,7 +234,7 @@ fn joint_velocity(
         .collect();
     let rope = f.mrope.table(&pos, b, &dev).unwrap();
     let mut xp = embeds.clone();
-    let mut xs = f.suffix.tokens.embed(x, tau).unwrap();
+    let mut xs = f.suffix.tokens.embed(x, tau, None).unwrap();
     for (lp, ls) in f.llm.layers().iter().zip(f.suffix.expert.layers()) {
         let (qp, kp, vp) = lp.qkv(&xp, &rope.narrow(0, P).unwrap()).unwrap();
         let (qs, ks, vs) = ls.qkv(&xs, &rope.narrow(P, n).unwrap()).unwrap();

@@ -122,14 +122,16 @@ fn a_batch_of_prefixes_is_each_prefix_alone() {
 
 #[test]
 fn every_trainable_tensor_of_tiny_and_sim_s_gets_a_gradient() {
-    for preset in ["tiny", "sim-s"] {
-        gradient_coverage(preset);
+    for (preset, state) in [("tiny", false), ("sim-s", false), ("tiny", true)] {
+        gradient_coverage(preset, state);
     }
 }
 
-fn gradient_coverage(preset: &str) {
+fn gradient_coverage(preset: &str, state: bool) {
+    let mut cfg = bridgevla_model::policy::preset_config(preset).unwrap();
+    cfg.state_input = state;
     let bridgevla_model::policy::PolicyBundle { policy, varmap, .. } =
-        bridgevla_model::policy::PolicyBundle::init(preset, None, &Device::Cpu).unwrap();
+        bridgevla_model::policy::PolicyBundle::init_config(cfg, None, 0, &Device::Cpu).unwrap();
     let s = policy.cfg.image_size;
     let a: Vec<u8> = (0..s * s * 3).map(|i| ((i * 7 + 93) % 251) as u8).collect();
     let blank = vec![0u8; s * s * 3];
@@ -140,7 +142,12 @@ fn gradient_coverage(preset: &str) {
         .prefix(&[&a, &blank, &blank], "wipe the microwave top from left to right")
         .unwrap();
     let ids_len = p1.positions.len();
-    let (ctx, hidden) = policy.context(&[p0, p1]).unwrap();
+    let (mut ctx, hidden) = policy.context(&[p0, p1]).unwrap();
+    // A robot sample with a state and a human one without (a policy without state input ignores both).
+    let pose = bridgevla_actions::Pose::from_xyz_euler([0.3, -0.2, 0.5], [0.1, 0.2, 0.3]);
+    let robot = bridgevla_actions::robot_state(&pose, &pose.inverse(), [1.0, 0.0]);
+    policy.attach_state(&mut ctx, &[Some(robot), None]).unwrap();
+    assert_eq!(ctx.state.is_some(), state);
     let k = policy.cfg.horizon;
     let ctx = ctx.repeat(2).unwrap();
     let targets = vec![
@@ -181,6 +188,62 @@ fn gradient_coverage(preset: &str) {
         .collect();
     assert!(vars.len() > 50, "{preset}: {} tensors", vars.len());
     assert!(missing.is_empty(), "{preset}: no gradient reached {missing:?}");
+    assert_eq!(
+        vars.keys().any(|n| n.contains("state_proj")),
+        state,
+        "{preset}: the state projection exists exactly when the policy takes a state"
+    );
+}
+
+#[test]
+fn the_state_conditions_the_chunk_of_a_policy_that_takes_it_and_noise_scale_zero_is_deterministic() {
+    use bridgevla_actions::{NormMode, NormStatsFile, Normalizer, Pose, robot_state};
+    use bridgevla_model::policy::{ChunkRequest, PolicyBundle, preset_config};
+    let identity = Normalizer::new(NormStatsFile::default(), NormMode::Quantile);
+    let (a, blank) = (view(5), vec![0u8; 56 * 56 * 3]);
+    let pose = |x: f64| Pose::from_xyz_euler([x, 0.1, 0.4], [0.0, 0.3, 0.0]);
+    let state = |x: f64| Some(robot_state(&pose(x), &pose(-x), [0.0, 1.0]));
+    let req = |s| ChunkRequest {
+        views: [&a, &blank, &blank],
+        prompt: "open the drawer",
+        state: s,
+    };
+    let reqs = [req(state(0.3)), req(state(-0.2)), req(None)];
+    for takes in [false, true] {
+        let mut cfg = preset_config("tiny").unwrap();
+        cfg.state_input = takes;
+        let policy = PolicyBundle::init_config(cfg, None, 3, &Device::Cpu)
+            .unwrap()
+            .policy;
+        // Each request alone, so that every one draws the same noise.
+        let chunks: Vec<Vec<f64>> = reqs
+            .iter()
+            .map(|r| {
+                policy
+                    .predict(std::slice::from_ref(r), &identity, 11, false)
+                    .unwrap()[0]
+                    .eef6d
+                    .clone()
+            })
+            .collect();
+        if takes {
+            assert_ne!(chunks[0], chunks[1], "another state, another chunk");
+            assert_ne!(chunks[0], chunks[2], "a state against none");
+        } else {
+            assert!(
+                chunks.iter().all(|c| c == &chunks[0]),
+                "a policy without state input ignores it"
+            );
+        }
+    }
+    // Noise scaled to zero: the draw no longer depends on the seed.
+    let mut policy = PolicyBundle::init("tiny", None, &Device::Cpu).unwrap().policy;
+    let draw = |p: &bridgevla_model::policy::BridgePolicy, seed| {
+        p.predict(&reqs[2..], &identity, seed, false).unwrap()
+    };
+    assert_ne!(draw(&policy, 1)[0].eef6d, draw(&policy, 2)[0].eef6d);
+    policy.cfg.noise_scale = 0.0;
+    assert_eq!(draw(&policy, 1)[0].eef6d, draw(&policy, 2)[0].eef6d);
 }
 
 #[test]
@@ -254,10 +317,12 @@ fn predictions_are_unnormalized_and_asking_for_wrist3d_changes_nothing() {
         ChunkRequest {
             views: [&a, &blank, &blank],
             prompt: "open the drawer",
+            state: None,
         },
         ChunkRequest {
             views: [&a, &a, &a],
             prompt: "close the drawer",
+            state: None,
         },
     ];
     let identity = Normalizer::new(NormStatsFile::default(), NormMode::Quantile);
@@ -306,6 +371,7 @@ fn a_memory_mapped_inference_policy_predicts_what_the_trainable_one_does() {
     let req = [ChunkRequest {
         views: [&a, &blank, &blank],
         prompt: "unplug the charger",
+        state: None,
     }];
     let n = Normalizer::new(NormStatsFile::default(), NormMode::Quantile);
     // The trainable policy runs the composite layers, the frozen one candle's fused kernels.

@@ -127,6 +127,7 @@ fn collect_into(
         seed,
         out: path.to_path_buf(),
         image_size,
+        perturb: None,
     })
     .map_err(|source| PipelineError::Collect {
         path: path.to_path_buf(),

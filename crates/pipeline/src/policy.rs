@@ -5,7 +5,9 @@
 
 use std::path::Path;
 
-use bridgevla_actions::{ChunkErrorReport, NormMode, NormStatsFile, Normalizer, Pose, reexpress_eef6d};
+use bridgevla_actions::{
+    ChunkErrorReport, NormMode, NormStatsFile, Normalizer, Pose, reexpress_eef6d, robot_state,
+};
 use bridgevla_data::image::square_view;
 use bridgevla_data::recipe::DataEntry;
 use bridgevla_model::policy::{
@@ -72,6 +74,12 @@ impl CheckpointPolicy {
         self
     }
 
+    /// Starts the sampler from noise scaled by `scale` instead of the checkpoint's `noise_scale`.
+    pub fn with_noise_scale(mut self, scale: f64) -> Self {
+        self.policy.cfg.noise_scale = scale;
+        self
+    }
+
     /// The open-loop error of this checkpoint's chunks on the recorded episodes of `entry`.
     pub fn open_loop(&self, entry: &DataEntry, cfg: &OpenLoopConfig) -> Result<ChunkErrorReport> {
         open_loop_error(&self.policy, &self.normalizer, entry, cfg).map_err(|source| {
@@ -121,6 +129,7 @@ impl CheckpointPolicy {
         let req = ChunkRequest {
             views: [&views[0], &views[1], &views[2]],
             prompt: obs.instruction,
+            state: Some(robot_state(&obs.eef[0], &obs.eef[1], obs.gripper)),
         };
         self.calls += 1;
         let seed = self.seed.wrapping_mul(1_000_003).wrapping_add(self.calls);

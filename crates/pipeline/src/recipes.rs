@@ -5,7 +5,7 @@
 //!
 //! ```
 //! use bridgevla_pipeline::recipes::{PLANS, RECIPES, recipe};
-//! assert_eq!(RECIPES.len(), 12);
+//! assert_eq!(RECIPES.len(), 13);
 //! assert!(recipe("stage2_cotrain.toml").unwrap().contains("name = \"stage2_cotrain\""));
 //! assert_eq!(PLANS.map(|(name, _)| name), ["quickstart", "study"]);
 //! ```
@@ -15,7 +15,7 @@ use std::path::Path;
 use crate::error::{PipelineError, Result};
 
 /// The committed simulation recipes: (file name in `recipes/sim`, text).
-pub const RECIPES: [(&str, &str); 12] = [
+pub const RECIPES: [(&str, &str); 13] = [
     (
         "stage1_human.toml",
         include_str!("../../../recipes/sim/stage1_human.toml"),
@@ -55,6 +55,10 @@ pub const RECIPES: [(&str, &str); 12] = [
     (
         "bc_upper_bound.toml",
         include_str!("../../../recipes/sim/bc_upper_bound.toml"),
+    ),
+    (
+        "bc_state.toml",
+        include_str!("../../../recipes/sim/bc_state.toml"),
     ),
     (
         "memorise.toml",

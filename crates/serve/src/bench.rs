@@ -67,6 +67,7 @@ pub fn bench_observation(size: usize, views: usize) -> Observation {
             Pose::from_xyz_euler([0.3, 0.2, 0.9], [0.1, -0.2, 0.3]),
             Pose::from_xyz_euler([-0.3, 0.2, 0.9], [0.0, 0.4, -1.0]),
         ]),
+        gripper: Some([0.0, 1.0]),
         return_wrist3d: false,
         prev_actions: None,
         delay: 0,

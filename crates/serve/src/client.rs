@@ -7,7 +7,7 @@
 //! let obs = Observation {
 //!     head: ImageU8 { height: 224, width: 224, data: vec![0; 224 * 224 * 3] },
 //!     left_wrist: None, right_wrist: None, prompt: "open the drawer".into(),
-//!     eef_pose: None, return_wrist3d: false, prev_actions: None, delay: 0,
+//!     eef_pose: None, gripper: None, return_wrist3d: false, prev_actions: None, delay: 0,
 //!     inpaint: Default::default(),
 //! };
 //! let reply = client.infer(&obs)?;

@@ -9,13 +9,14 @@
 
 use std::path::Path;
 
-use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
+use bridgevla_actions::{NormMode, NormStatsFile, Normalizer, STATE_DIM, robot_state};
 use bridgevla_data::image::square_view;
 use bridgevla_model::policy::{BridgePolicy, ChunkRequest, PrevChunk, inference_policy};
 use rmpv::Value;
 
 use crate::protocol::{
-    ACTION_COLUMNS, ImageU8, KEY_HEAD, KEY_LEFT_WRIST, KEY_RIGHT_WRIST, Observation, PolicyOutput,
+    ACTION_COLUMNS, ImageU8, KEY_EEF_LEFT, KEY_GRIPPER, KEY_HEAD, KEY_LEFT_WRIST, KEY_RIGHT_WRIST,
+    Observation, PolicyOutput,
 };
 use crate::server::Policy;
 
@@ -50,6 +51,18 @@ impl ModelPolicy {
 
     pub fn config(&self) -> &bridgevla_model::policy::PolicyConfig {
         &self.policy.cfg
+    }
+
+    /// The proprioceptive state of `o` for a checkpoint that takes one (`None` for one that does not);
+    /// such a checkpoint needs the request's poses and grippers, and says which key is missing.
+    fn state(&self, o: &Observation) -> Result<Option<[f32; STATE_DIM]>, String> {
+        if !self.policy.cfg.state_input {
+            return Ok(None);
+        }
+        let missing = |key: &str| format!("{key}: missing (this checkpoint takes the proprioceptive state)");
+        let [l, r] = o.eef_pose.as_ref().ok_or_else(|| missing(KEY_EEF_LEFT))?;
+        let g = o.gripper.ok_or_else(|| missing(KEY_GRIPPER))?;
+        Ok(Some(robot_state(l, r, g)))
     }
 
     fn square(&self, img: Option<&ImageU8>) -> Vec<u8> {
@@ -89,6 +102,8 @@ impl Policy for ModelPolicy {
                 Value::Array(vec![s("eef6d"), s("gripper")]),
             ),
             (s("missing_views"), s("blank")),
+            // A checkpoint trained with the proprioceptive state needs the poses and grippers.
+            (s("state_input"), Value::Boolean(c.state_input)),
             // Real-time chunking (SPEC §9): what `prev_actions` / `delay` / `inpaint` mean to this server.
             (
                 s("real_time_chunking"),
@@ -137,6 +152,17 @@ impl Policy for ModelPolicy {
                 _ => None,
             })
             .collect();
+        let states: Vec<Option<[f32; STATE_DIM]>> = batch
+            .iter()
+            .zip(results.iter_mut())
+            .map(|(o, r)| match self.state(o) {
+                Ok(s) => s,
+                Err(e) => {
+                    r.get_or_insert(Err(e));
+                    None
+                }
+            })
+            .collect();
         let todo: Vec<usize> = (0..batch.len()).filter(|&i| results[i].is_none()).collect();
         if todo.is_empty() {
             return results.into_iter().flatten().collect();
@@ -158,6 +184,7 @@ impl Policy for ModelPolicy {
             .map(|(v, &i)| ChunkRequest {
                 views: [&v[0], &v[1], &v[2]],
                 prompt: &batch[i].prompt,
+                state: states[i],
             })
             .collect();
         let todo_prev: Vec<Option<PrevChunk<'_>>> = todo.iter().map(|&i| prev[i]).collect();

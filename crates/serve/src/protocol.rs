@@ -2,7 +2,8 @@
 //!
 //! Request keys: `observation/images/head` (uint8 H×W×3, required), `observation/images/left_wrist` and
 //! `observation/images/right_wrist` (optional), `prompt` (UTF-8), optional `observation/eef_pose/left|right`
-//! (7 floats: xyz + quaternion xyzw, world frame), `return_wrist3d` (bool), and for real-time chunking
+//! (7 floats: xyz + quaternion xyzw, world frame), optional `observation/gripper` (2 floats, 1 = closed; a
+//! checkpoint trained with the proprioceptive state needs it and the poses), `return_wrist3d` (bool), and for real-time chunking
 //! `prev_actions` (m×14 in the layout of `actions`, already re-expressed in the current end-effector frame;
 //! row j is step t+j+1 like the reply's row j, so a remainder starts at the step after the observation) with
 //! `delay` (steps that execute before the new chunk arrives: 0 ≤ delay ≤ m, those rows come back exactly)
@@ -27,6 +28,9 @@ pub const KEY_RIGHT_WRIST: &str = "observation/images/right_wrist";
 pub const KEY_PROMPT: &str = "prompt";
 pub const KEY_EEF_LEFT: &str = "observation/eef_pose/left";
 pub const KEY_EEF_RIGHT: &str = "observation/eef_pose/right";
+/// Gripper states `[left, right]` (1 = closed): needed, with the poses, by a checkpoint that takes the
+/// proprioceptive state.
+pub const KEY_GRIPPER: &str = "observation/gripper";
 pub const KEY_PREV_ACTIONS: &str = "prev_actions";
 pub const KEY_DELAY: &str = "delay";
 pub const KEY_INPAINT: &str = "inpaint";
@@ -94,6 +98,8 @@ pub struct Observation {
     pub prompt: String,
     /// Current end-effector poses `[left, right]` in the world frame, when the robot sent them.
     pub eef_pose: Option<[Pose; 2]>,
+    /// Current gripper states `[left, right]` (1 = closed), when the robot sent them.
+    pub gripper: Option<[f64; 2]>,
     pub return_wrist3d: bool,
     /// Unexecuted remainder of the previous chunk (m×14), for real-time chunking.
     pub prev_actions: Option<Vec<f32>>,
@@ -157,25 +163,46 @@ fn text(req: &Value, key: &str) -> Result<String, RequestError> {
     }
 }
 
-fn pose(req: &Value, key: &str) -> Result<Option<Pose>, RequestError> {
-    let Some(v) = wire::get(req, key) else {
-        return Ok(None);
-    };
-    let values = if NdArray::is_array(v) {
-        NdArray::from_value(v, key)?.to_f64(key)?
-    } else if let Some(items) = v.as_array() {
-        items
-            .iter()
-            .map(|x| wire::scalar_f64(x, key))
-            .collect::<Result<_, _>>()?
-    } else {
+/// A list of floats, sent as a numpy array or a msgpack list; `expected` describes it for errors.
+fn floats(v: &Value, key: &str, expected: &str) -> Result<Vec<f64>, RequestError> {
+    if NdArray::is_array(v) {
+        return Ok(NdArray::from_value(v, key)?.to_f64(key)?);
+    }
+    let Some(items) = v.as_array() else {
         return Err(WireError::Type {
             key: key.into(),
-            expected: "7 floats".into(),
+            expected: expected.into(),
             got: wire::type_name(v).into(),
         }
         .into());
     };
+    Ok(items
+        .iter()
+        .map(|x| wire::scalar_f64(x, key))
+        .collect::<Result<_, _>>()?)
+}
+
+/// The gripper states: two finite floats.
+fn gripper(req: &Value) -> Result<Option<[f64; 2]>, RequestError> {
+    let key = KEY_GRIPPER;
+    let Some(v) = wire::get(req, key).filter(|v| !v.is_nil()) else {
+        return Ok(None);
+    };
+    let values = floats(v, key, "2 floats")?;
+    match values.as_slice() {
+        [l, r] if l.is_finite() && r.is_finite() => Ok(Some([*l, *r])),
+        _ => Err(RequestError::BadValue {
+            key: key.into(),
+            message: format!("{values:?}, expected 2 finite floats (left, right; 1 = closed)"),
+        }),
+    }
+}
+
+fn pose(req: &Value, key: &str) -> Result<Option<Pose>, RequestError> {
+    let Some(v) = wire::get(req, key) else {
+        return Ok(None);
+    };
+    let values = floats(v, key, "7 floats")?;
     // Replies are f32: a pose beyond f32's range (found by the fuzzer: z = −9e61 m) would come back as
     // infinite absolute targets, so it is refused here like any other non-finite value.
     if let Some(v) = values.iter().find(|v| !(**v as f32).is_finite()) {
@@ -288,6 +315,7 @@ impl Observation {
             right_wrist: image(req, KEY_RIGHT_WRIST)?,
             prompt: text(req, KEY_PROMPT)?,
             eef_pose,
+            gripper: gripper(req)?,
             return_wrist3d: flag(req, "return_wrist3d")?,
             prev_actions,
             delay,
@@ -312,6 +340,12 @@ impl Observation {
             let p = |p: &Pose| NdArray::from_f32(vec![7], &p.to_xyz_quat().map(|v| v as f32)).to_value();
             m.push((KEY_EEF_LEFT.into(), p(l)));
             m.push((KEY_EEF_RIGHT.into(), p(r)));
+        }
+        if let Some(g) = &self.gripper {
+            m.push((
+                KEY_GRIPPER.into(),
+                NdArray::from_f32(vec![2], &g.map(|v| v as f32)).to_value(),
+            ));
         }
         if self.return_wrist3d {
             m.push(("return_wrist3d".into(), true.into()));

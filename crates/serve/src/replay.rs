@@ -208,6 +208,7 @@ pub fn replay(
             right_wrist: right.as_ref().map(|v| to_wire(&v[i])),
             prompt: ep.instruction.clone(),
             eef_pose: Some([track.left()[t], track.right()[t]]),
+            gripper: track.gripper().map(|g| g[t]),
             return_wrist3d: false,
             prev_actions: None,
             delay: 0,

@@ -258,6 +258,7 @@ fn reply_context(obs: &Observation) -> Observation {
         right_wrist: None,
         prompt: String::new(),
         eef_pose: obs.eef_pose,
+        gripper: obs.gripper,
         return_wrist3d: obs.return_wrist3d,
         prev_actions: None,
         delay: obs.delay,

@@ -17,9 +17,16 @@ const K: usize = 4;
 
 /// A fresh random `tiny` checkpoint with eef6d statistics that make normalization a real affine map.
 fn checkpoint(tag: &str) -> PathBuf {
+    checkpoint_with(tag, false)
+}
+
+/// [`checkpoint`], optionally taking the proprioceptive state.
+fn checkpoint_with(tag: &str, state_input: bool) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("bridgevla-serve-{tag}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let bundle = PolicyBundle::init("tiny", None, &Device::Cpu).unwrap();
+    let mut cfg = bridgevla_model::policy::preset_config("tiny").unwrap();
+    cfg.state_input = state_input;
+    let bundle = PolicyBundle::init_config(cfg, None, 0, &Device::Cpu).unwrap();
     let mut stats = NormStatsFile::default();
     stats.insert(
         Component::Eef6d,
@@ -46,6 +53,7 @@ fn observation(prev: Option<Vec<f32>>, delay: usize) -> Observation {
         right_wrist: None,
         prompt: "put the cup into the bowl".into(),
         eef_pose: None,
+        gripper: None,
         return_wrist3d: false,
         prev_actions: prev,
         delay,
@@ -194,5 +202,43 @@ fn delay_zero_pins_nothing_and_a_bad_neighbour_fails_alone() {
         "{err}"
     );
     assert_eq!(out[1].as_ref().unwrap(), plain[0].as_ref().unwrap());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_checkpoint_with_state_input_needs_poses_and_grippers_and_uses_them() {
+    let dir = checkpoint_with("state", true);
+    let mut p = ModelPolicy::load(&dir, &Device::Cpu).unwrap();
+    assert_eq!(
+        wire::get(&p.metadata(), "state_input"),
+        Some(&Value::Boolean(true))
+    );
+    let pose = |x: f64| bridgevla_actions::Pose::from_xyz_euler([x, 0.2, 0.5], [0.0, 0.1, 0.0]);
+    let with = |x: f64, g: Option<[f64; 2]>| Observation {
+        eef_pose: Some([pose(x), pose(-x)]),
+        gripper: g,
+        ..observation(None, 0)
+    };
+    // Each refusal names the missing key; the request with everything is served.
+    let out = p.infer_batch(&[observation(None, 0), with(0.1, None), with(0.1, Some([0.0, 1.0]))]);
+    let err = out[0].as_ref().expect_err("no poses");
+    assert!(err.starts_with("observation/eef_pose/left: missing"), "{err}");
+    let err = out[1].as_ref().expect_err("no grippers");
+    assert!(err.starts_with("observation/gripper: missing"), "{err}");
+    let served = out[2].as_ref().unwrap().clone();
+    // Another state, another chunk (a fresh server draws the same noise for its first batch).
+    let mut q = ModelPolicy::load(&dir, &Device::Cpu).unwrap();
+    let moved = q.infer_batch(&[
+        observation(None, 0),
+        with(0.1, None),
+        with(-0.3, Some([0.0, 1.0])),
+    ]);
+    assert_ne!(moved[2].as_ref().unwrap().eef6d, served.eef6d);
+    // The gripper key travels through the wire format.
+    let obs = with(0.1, Some([1.0, 0.0]));
+    assert_eq!(
+        Observation::from_request(&obs.to_request()).unwrap().gripper,
+        Some([1.0, 0.0])
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -190,6 +190,23 @@ fn bad_requests_get_an_error_frame_and_the_server_keeps_serving() {
         }),
         "observation/eef_pose/left: -9e61 is not a finite f32",
     );
+    // Grippers: two finite floats.
+    expect_error(
+        &url,
+        request_with(|m| {
+            set(
+                m,
+                "observation/gripper",
+                NdArray::from_f32(vec![3], &[0.0; 3]).to_value(),
+            )
+        }),
+        "observation/gripper: [0.0, 0.0, 0.0], expected 2 finite floats",
+    );
+    expect_error(
+        &url,
+        request_with(|m| set(m, "observation/gripper", "closed".into())),
+        "observation/gripper",
+    );
     // Data shorter than its declared shape.
     let mut short = NdArray::from_u8(vec![8, 8, 3], vec![0; 8 * 8 * 3]);
     short.data.truncate(10);

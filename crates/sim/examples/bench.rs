@@ -25,6 +25,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         seed: 2000,
         out: dir.clone(),
         image_size: size,
+        perturb: None,
     };
     let written = collect(&cfg)?;
     let _ = std::fs::remove_dir_all(&dir);

@@ -22,6 +22,7 @@ use nalgebra::Isometry3;
 use crate::embodiment::{HumanStyle, WristEstimator};
 use crate::error::{Result, SimError};
 use crate::geom::mujoco_to_opencv;
+use crate::perturb::Perturb;
 use crate::physics::{FRAME_HZ, Sim};
 use crate::render::{Renderer, Rgb, intrinsics};
 use crate::rng::SimRng;
@@ -97,6 +98,9 @@ pub struct RecordOptions {
     /// Render every view with the effectors (gripper or hand, with its arm) moved out of the scene: the
     /// same episode rendered with and without them shows which pixels they cover.
     pub hide_effectors: bool,
+    /// Robot only: push the arms off the plan once in free space and record from the push on (a recovery
+    /// demonstration, [`crate::perturb`]).
+    pub perturb: Option<Perturb>,
 }
 
 pub fn record_episode_with(
@@ -115,6 +119,15 @@ pub fn record_episode_with(
     let mut estimator = WristEstimator::new(rng.fork(2));
     let human = embodiment.is_human();
     let base_head = setup.layout.head;
+    let push = match opts.perturb {
+        Some(p) if !human => Some(p.draw(&plan, &mut rng.fork(3)).ok_or_else(|| SimError::Invalid {
+            op: "collect --perturb",
+            message: format!("the {task} plan of seed {seed} has no free-space stretch to push in"),
+        })?),
+        _ => None,
+    };
+    // Frames before the push are run but not recorded.
+    let first = push.map_or(0, |p| p.onset);
 
     let mut ep = Episode::new(source_kind(embodiment), FRAME_HZ, setup.instruction.clone());
     let k = intrinsics(HEAD_FOVY_DEG, w, h);
@@ -150,6 +163,8 @@ pub fn record_episode_with(
                     style.hand_pose(0, &f.pose[0], t),
                     style.hand_pose(1, &f.pose[1], t),
                 ]
+            } else if let Some(p) = &push {
+                [p.apply(0, t, &f.pose[0]), p.apply(1, t, &f.pose[1])]
             } else {
                 f.pose
             };
@@ -163,6 +178,9 @@ pub fn record_episode_with(
         }
         if human {
             sim.set_head(style.head_pose(&base_head, t));
+        }
+        if t < first {
+            continue;
         }
         let eef = sim.eef_poses();
         let observed = if human {
@@ -229,6 +247,8 @@ pub struct CollectConfig {
     pub out: PathBuf,
     /// Image size (square); 0 disables rendering (poses only).
     pub image_size: u32,
+    /// Record recovery demonstrations instead of plain ones (robot only).
+    pub perturb: Option<Perturb>,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -244,6 +264,18 @@ pub struct CollectSummary {
 
 /// Collects `episodes` successful expert episodes per task into one LeRobot dataset at `out`.
 pub fn collect(cfg: &CollectConfig) -> Result<CollectSummary> {
+    if let Some(p) = &cfg.perturb {
+        p.validate().map_err(|message| SimError::Invalid {
+            op: "collect --perturb",
+            message,
+        })?;
+        if cfg.embodiment.is_human() {
+            return Err(SimError::Invalid {
+                op: "collect --perturb",
+                message: "recovery demonstrations are for the robot embodiment".into(),
+            });
+        }
+    }
     let start = std::time::Instant::now();
     let meta = DatasetMeta::new(source_kind(cfg.embodiment), FRAME_HZ);
     let mut writer = LeRobotWriter::create(&cfg.out, &meta).map_err(write_err(&cfg.out))?;
@@ -267,7 +299,11 @@ pub fn collect(cfg: &CollectConfig) -> Result<CollectSummary> {
                 )?;
                 renderer = Some(Renderer::new(&probe, cfg.image_size, cfg.image_size)?);
             }
-            let rec = record_episode(task, cfg.embodiment, seed, renderer.as_mut())?;
+            let opts = RecordOptions {
+                perturb: cfg.perturb,
+                ..RecordOptions::default()
+            };
+            let rec = record_episode_with(task, cfg.embodiment, seed, renderer.as_mut(), opts)?;
             seed += 1;
             if !rec.success {
                 skipped += 1;

@@ -11,7 +11,8 @@
 //! - [`tasks`] — the paper's 15 tasks and "put {object} into {container}": layouts, scripted experts,
 //!   progress scores and success tests.
 //! - [`embodiment`] — the human embodiment: hand rotations, estimator noise, a moving head.
-//! - [`collect`] — expert episodes into the data layer's episodes / LeRobot datasets.
+//! - [`collect`] — expert episodes into the data layer's episodes / LeRobot datasets; [`perturb`] pushes a
+//!   robot expert off its plan once and records its recovery (DART-style demonstrations).
 //! - [`policy`] and [`eval`] — the closed-loop `Policy` trait, chunked execution with replanning, results
 //!   per task and group as JSON and Markdown, each success rate with its 95 % Wilson interval
 //!   ([`interval`]); every trial on its own held-out layout ([`tasks::LayoutMode::Heldout`]) or on the
@@ -39,6 +40,7 @@ pub mod geom;
 pub mod ik;
 pub mod interval;
 pub mod media;
+pub mod perturb;
 pub mod physics;
 pub mod policy;
 pub mod render;

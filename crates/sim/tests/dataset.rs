@@ -79,6 +79,7 @@ fn collected_datasets_read_back_with_wrists_on_the_rendered_effectors() {
             seed: 4,
             out: out.clone(),
             image_size: SIM_S_SIZE,
+            perturb: None,
         };
         let summary = collect(&cfg).unwrap();
         assert_eq!(summary.episodes, 1);
@@ -94,8 +95,17 @@ fn collected_datasets_read_back_with_wrists_on_the_rendered_effectors() {
         .unwrap();
         let mut r = Renderer::new(&probe, SIM_S_SIZE, SIM_S_SIZE).unwrap();
         let rec = record_episode_with(task, emb, 4, Some(&mut r), RecordOptions::default()).unwrap();
-        let bare =
-            record_episode_with(task, emb, 4, Some(&mut r), RecordOptions { hide_effectors: true }).unwrap();
+        let bare = record_episode_with(
+            task,
+            emb,
+            4,
+            Some(&mut r),
+            RecordOptions {
+                hide_effectors: true,
+                ..RecordOptions::default()
+            },
+        )
+        .unwrap();
 
         // Round trip of the non-image fields.
         assert_eq!(ep.len(), rec.episode.len());
@@ -210,6 +220,7 @@ fn pose_only_in_the_wild_datasets_have_no_gripper_and_no_images() {
         seed: 0,
         out: out.clone(),
         image_size: 0,
+        perturb: None,
     };
     assert_eq!(collect(&cfg).unwrap().episodes, 4);
     let ds = LeRobotDataset::open(&out).unwrap();

@@ -96,3 +96,44 @@ fn human_wrists_differ_from_the_robot_in_rotation_more_than_in_translation() {
         "in-the-wild human data has no gripper signal"
     );
 }
+
+#[test]
+fn recovery_demonstrations_start_off_the_plan_and_rejoin_it() {
+    use bridgevla_sim::collect::{RecordOptions, record_episode_with};
+    use bridgevla_sim::perturb::Perturb;
+    let opts = RecordOptions {
+        perturb: Some(Perturb::default()),
+        ..RecordOptions::default()
+    };
+    for task in [
+        TaskKind::OpenDrawer,
+        TaskKind::StackLeftCup,
+        TaskKind::CloseMicrowave,
+    ] {
+        for seed in 0..2 {
+            let clean = record_episode(task, Embodiment::Robot, seed, None).unwrap();
+            let pushed = record_episode_with(task, Embodiment::Robot, seed, None, opts).unwrap();
+            assert!(pushed.success, "{task}/{seed}: the expert recovers and finishes");
+            // The recording starts at the push: shorter than the plain run, and ending where it ends.
+            let skipped = clean.true_eef.len() - pushed.true_eef.len();
+            assert!(skipped >= 1, "{task}/{seed}: recorded from the push on");
+            let gap = |a: &[nalgebra::Isometry3<f64>; 2], b: &[nalgebra::Isometry3<f64>; 2]| {
+                (0..2)
+                    .map(|s| (a[s].translation.vector - b[s].translation.vector).norm())
+                    .fold(0.0, f64::max)
+            };
+            let first = gap(&pushed.true_eef[0], &clean.true_eef[skipped]);
+            assert!(
+                first > 0.25 * Perturb::default().max_translation - 1e-3,
+                "{task}/{seed}: the first recorded frame is off the plan by only {first} m"
+            );
+            // Ten frames after the push the arms are back on the plain run's path.
+            let back = gap(&pushed.true_eef[12], &clean.true_eef[skipped + 12]);
+            assert!(
+                back < 2e-3,
+                "{task}/{seed}: still {back} m off the plan after the recovery"
+            );
+            assert_eq!(pushed.episode.len(), pushed.true_eef.len());
+        }
+    }
+}

@@ -59,6 +59,7 @@ pub fn synthetic_samples(n: usize, horizon: usize, image_size: usize, seed: u64)
                 images,
                 image_present: [true; 3],
                 chunk,
+                state: None,
             }
         })
         .collect()

@@ -134,7 +134,9 @@ pub fn action_loss(
         .map(|(smp, v)| (v.as_slice(), smp.instruction.as_str()))
         .collect();
     let prefixes = policy.prefixes(&batch)?;
-    let (ctx, _) = policy.context(&prefixes)?;
+    let (mut ctx, _) = policy.context(&prefixes)?;
+    let states: Vec<_> = samples.iter().map(|smp| smp.state).collect();
+    policy.attach_state(&mut ctx, &states)?;
     let ctx = ctx.repeat(r)?;
 
     let n = samples.len() * r;

@@ -104,6 +104,7 @@ fn compare(
         .map(|s| ChunkRequest {
             views: [&s.images[0].data, &s.images[1].data, &s.images[2].data],
             prompt: &s.instruction,
+            state: s.state,
         })
         .collect();
     let chunks = policy.predict(&requests, normalizer, seed, false)?;

@@ -33,6 +33,7 @@
 use std::path::{Path, PathBuf};
 
 use bridgevla_actions::{ComponentSet, HumanActions, Normalization};
+use bridgevla_data::augment::Augment;
 use bridgevla_data::recipe::DataEntry;
 use bridgevla_model::policy::SuffixAttention;
 use serde::{Deserialize, Serialize};
@@ -280,6 +281,10 @@ pub struct TrainRecipe {
     pub human_actions: HumanActions,
     #[serde(default)]
     pub suffix_attention: Option<SuffixAttention>,
+    /// Whether the policy takes the proprioceptive state (an ablation; the paper's model has none). Set
+    /// for a fresh policy; a chain must agree with its init checkpoint. Absent: the init's, else off.
+    #[serde(default)]
+    pub state_input: Option<bool>,
     /// `norm_stats.json` for the whole chain; default: the init checkpoint's, else computed from `data`.
     #[serde(default)]
     pub norm_stats: Option<PathBuf>,
@@ -315,6 +320,9 @@ pub struct TrainRecipe {
     /// test's broken variant, which must not fit).
     #[serde(default)]
     pub shuffle_targets: bool,
+    /// Training-time image augmentation (`[augment] shift = 4, brightness = 0.1, contrast = 0.1`).
+    #[serde(default)]
+    pub augment: Augment,
 }
 
 fn toml_err(path: &Path, e: impl std::fmt::Display) -> TrainError {
@@ -441,6 +449,7 @@ impl TrainRecipe {
         if !(self.action_hz.is_finite() && self.action_hz > 0.0) {
             return Err(format!("action_hz must be positive, got {}", self.action_hz));
         }
+        self.augment.validate()?;
         Ok(())
     }
 

@@ -15,7 +15,7 @@ use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
 use bridgevla_data::loader::{Loader, LoaderConfig, Sample};
 use bridgevla_data::stats::pooled_stats;
 use bridgevla_model::layers::autocast;
-use bridgevla_model::policy::{BridgePolicy, PolicyBundle};
+use bridgevla_model::policy::{BridgePolicy, PolicyBundle, preset_config};
 use candle_core::{Device, Tensor, Var};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
@@ -317,8 +317,9 @@ impl Trainer {
             };
             return Ok((bundle, stats));
         }
-        let mut bundle =
-            PolicyBundle::init_seeded(&recipe.preset, recipe.init.vlm.as_deref(), recipe.seed, device)?;
+        let mut cfg = preset_config(&recipe.preset)?;
+        cfg.state_input = recipe.state_input.unwrap_or(false);
+        let mut bundle = PolicyBundle::init_config(cfg, recipe.init.vlm.as_deref(), recipe.seed, device)?;
         let cfg = &mut bundle.policy.cfg;
         cfg.action_hz = recipe.action_hz;
         if let Some(a) = recipe.suffix_attention {
@@ -338,6 +339,15 @@ impl Trainer {
         };
         if cfg.preset != recipe.preset {
             return Err(mismatch("preset", recipe.preset.clone(), cfg.preset.clone()));
+        }
+        if let Some(s) = recipe.state_input
+            && s != cfg.state_input
+        {
+            return Err(mismatch(
+                "state_input",
+                s.to_string(),
+                cfg.state_input.to_string(),
+            ));
         }
         if (cfg.action_hz - recipe.action_hz).abs() > 1e-9 {
             return Err(mismatch(
@@ -390,6 +400,7 @@ impl Trainer {
         lc.stage_components = self.recipe.supervise;
         lc.human_actions = self.recipe.human_actions;
         lc.shuffle_targets = self.recipe.shuffle_targets;
+        lc.augment = self.recipe.augment;
         let norm = Normalizer::new(NormStatsFile::from_json(&self.norm_stats)?, NormMode::Quantile);
         // Loader batch `s·accum + m` is micro-batch m of optimizer step s: the global ids of a step are the
         // same contiguous range for any split into ranks and micro-batches.

@@ -8,6 +8,7 @@ use bridgevla_model::policy::InpaintMask;
 use bridgevla_pipeline::CheckpointPolicy;
 use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE, collect};
 use bridgevla_sim::eval::{EvalConfig, Protocol, evaluate};
+use bridgevla_sim::perturb::Perturb;
 use bridgevla_sim::policy::{ExpertPolicy, Policy};
 use bridgevla_sim::scene::Embodiment as SimEmbodiment;
 use bridgevla_sim::tasks::TaskKind;
@@ -34,6 +35,11 @@ fn collect_cmd(a: CollectArgs) -> anyhow::Result<ExitCode> {
         seed: a.seed,
         out: a.out.clone(),
         image_size: SIM_S_SIZE,
+        perturb: a.perturb.then_some(Perturb {
+            max_translation: a.perturb_translation,
+            max_rotation: a.perturb_rotation,
+            ..Perturb::default()
+        }),
     };
     let summary = collect(&cfg).with_context(|| format!("collecting into {}", a.out.display()))?;
     println!("{}", serde_json::to_string(&summary)?);
@@ -41,6 +47,12 @@ fn collect_cmd(a: CollectArgs) -> anyhow::Result<ExitCode> {
 }
 
 pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
+    if let Some(s) = a.noise_scale {
+        anyhow::ensure!(
+            s.is_finite() && s >= 0.0,
+            "--noise-scale must be a finite number ≥ 0, got {s}"
+        );
+    }
     let tasks = if a.tasks.is_empty() {
         TaskKind::PAPER.to_vec()
     } else {
@@ -68,7 +80,14 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
             .checkpoint
             .file_name()
             .map_or("policy".into(), |n| n.to_string_lossy().into_owned());
-        let policy = CheckpointPolicy::load(&a.checkpoint, &name)?;
+        let mut policy = CheckpointPolicy::load(&a.checkpoint, &name)?;
+        if let Some(s) = a.noise_scale {
+            anyhow::ensure!(
+                s.is_finite() && s >= 0.0,
+                "--noise-scale must be a finite number ≥ 0, got {s}"
+            );
+            policy = policy.with_noise_scale(s);
+        }
         let policy = match a.inpaint {
             EvalInpaint::None => policy,
             EvalInpaint::Soft => policy.with_inpainting(InpaintMask::Soft),

@@ -59,7 +59,8 @@ pub fn random_inference_policy(preset: &str, device: &Device) -> Result<BridgePo
     Ok(policy)
 }
 
-fn preset_config(preset: &str) -> Result<PolicyConfig> {
+/// A preset's policy configuration, or an error naming the unknown preset.
+pub fn preset_config(preset: &str) -> Result<PolicyConfig> {
     PolicyConfig::preset(preset).ok_or_else(|| ModelError::InvalidConfig {
         path: "--preset".into(),
         field: "preset".into(),
@@ -266,7 +267,19 @@ impl PolicyBundle {
 
     /// [`PolicyBundle::init`] with the random weights drawn from `seed` (the same on every run).
     pub fn init_seeded(preset: &str, vlm_folder: Option<&Path>, seed: u64, device: &Device) -> Result<Self> {
-        let cfg = preset_config(preset)?;
+        Self::init_config(preset_config(preset)?, vlm_folder, seed, device)
+    }
+
+    /// [`PolicyBundle::init_seeded`] from a preset's configuration changed by the caller (a recipe's
+    /// horizon-independent switches, such as the state input, which adds weights).
+    pub fn init_config(
+        cfg: PolicyConfig,
+        vlm_folder: Option<&Path>,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self> {
+        let preset = cfg.preset.clone();
+        let preset = preset.as_str();
         let Some(folder) = vlm_folder else {
             let vlm = Qwen25VlConfig::preset(preset).unwrap_or_else(Qwen25VlConfig::tiny);
             let chat = small_chat_tokenizer(&vlm)?;

@@ -23,6 +23,9 @@ pub struct PrefixContext {
     pub kv: Vec<LayerKv>,
     pub valid: Vec<Vec<bool>>,
     pub next_position: Vec<u32>,
+    /// `(b, STATE_DIM + 1)`: each sample's proprioceptive state and a 1, or zeros where it has none;
+    /// `None` when the policy takes no state.
+    pub state: Option<Tensor>,
 }
 
 impl PrefixContext {
@@ -58,6 +61,7 @@ impl PrefixContext {
             kv,
             valid: repeat_each(&self.valid, r),
             next_position: repeat_each(&self.next_position, r),
+            state: self.state.as_ref().map(|s| s.index_select(&idx, 0)).transpose()?,
         })
     }
 }
@@ -85,16 +89,18 @@ pub struct SuffixModel {
 }
 
 impl SuffixModel {
-    /// `mrope` is the LLM's (the suffix continues its positions).
+    /// `mrope` is the LLM's (the suffix continues its positions); `state`: the tokens take a
+    /// proprioceptive state.
     pub fn new(
         vb: VarBuilder,
         dims: ExpertDims,
         horizon: usize,
         attention: SuffixAttention,
         mrope: MRope,
+        state: bool,
     ) -> Result<Self> {
         Ok(SuffixModel {
-            tokens: ActionTokens::new(vb.clone(), dims.width, horizon)?,
+            tokens: ActionTokens::new(vb.clone(), dims.width, horizon, state)?,
             expert: ActionExpert::new(vb.pp("expert"), dims)?,
             attention,
             mrope,
@@ -116,7 +122,7 @@ impl SuffixModel {
     ) -> Result<[Tensor; 3]> {
         let device = tau.device();
         let k = self.horizon();
-        let tokens = self.tokens.embed(x, tau)?;
+        let tokens = self.tokens.embed(x, tau, ctx.state.as_ref())?;
         let mask = suffix_mask(&ctx.valid, present, k, self.attention, device)?;
         let rope = suffix_rope(&self.mrope, &ctx.next_position, k, device)?;
         let h = self.expert.forward(&tokens, &ctx.kv, &rope, &mask)?;

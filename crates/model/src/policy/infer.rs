@@ -5,7 +5,7 @@
 //! carry the remainder of its previous chunk, inpainted into the new one inside the sampler.
 
 use bridgevla_actions::rng::CounterRng;
-use bridgevla_actions::{Component, ComponentSet, Normalizer};
+use bridgevla_actions::{Component, ComponentSet, Normalizer, STATE_DIM};
 use candle_core::Tensor;
 
 use super::inpaint::{Inpaint, PrevChunk};
@@ -13,11 +13,13 @@ use super::model::BridgePolicy;
 use crate::error::Result;
 
 /// One observation: the three views (head, left wrist, right wrist), each `image_size² × 3` u8 and already
-/// letterboxed (black where a view is missing), and the instruction.
+/// letterboxed (black where a view is missing), the instruction and, for a policy that takes one, the
+/// proprioceptive state ([`bridgevla_actions::robot_state`]; `None`: the policy sees none, as for human data).
 #[derive(Debug, Clone, Copy)]
 pub struct ChunkRequest<'a> {
     pub views: [&'a [u8]; 3],
     pub prompt: &'a str,
+    pub state: Option<[f32; STATE_DIM]>,
 }
 
 /// One chunk, unnormalized: relative `eef6d` (k×12), gripper (k×2, raw; threshold at 0.5 to execute),
@@ -30,9 +32,11 @@ pub struct PredictedChunk {
 }
 
 impl BridgePolicy {
-    /// Gaussian noise `(b, k, d_c)` for the three components, from `seed` (sample j uses `seed + j`).
+    /// Gaussian noise `(b, k, d_c)` for the three components, from `seed` (sample j uses `seed + j`),
+    /// times the configuration's `noise_scale`.
     fn noise(&self, b: usize, seed: u64) -> Result<[Tensor; 3]> {
         let k = self.cfg.horizon;
+        let scale = self.cfg.noise_scale as f32;
         let device = self.device();
         let make = |c: Component| -> Result<Tensor> {
             let mut v = Vec::with_capacity(b * k * c.dim());
@@ -42,7 +46,7 @@ impl BridgePolicy {
                         .wrapping_mul(3)
                         .wrapping_add(c.index() as u64),
                 );
-                v.extend(rng.normals(k * c.dim()));
+                v.extend(rng.normals(k * c.dim()).into_iter().map(|x| x * scale));
             }
             Ok(Tensor::from_vec(v, (b, k, c.dim()), &device)?)
         };
@@ -89,7 +93,9 @@ impl BridgePolicy {
         }
         let batch: Vec<(&[&[u8]], &str)> = requests.iter().map(|r| (r.views.as_slice(), r.prompt)).collect();
         let prefixes = self.prefixes(&batch)?;
-        let (ctx, _) = self.context(&prefixes)?;
+        let (mut ctx, _) = self.context(&prefixes)?;
+        let states: Vec<_> = requests.iter().map(|r| r.state).collect();
+        self.attach_state(&mut ctx, &states)?;
         let b = requests.len();
         let exec: ComponentSet = [Component::Eef6d, Component::Gripper].into_iter().collect();
         let noise = self.noise(b, seed)?;

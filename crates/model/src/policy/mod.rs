@@ -12,7 +12,7 @@ pub mod model;
 pub mod suffix;
 pub mod tokenizer;
 
-pub use checkpoint::{PolicyBundle, inference_policy, random_inference_policy};
+pub use checkpoint::{PolicyBundle, inference_policy, preset_config, random_inference_policy};
 pub use expert::{ActionExpert, ExpertDims, ExpertLayer};
 pub use flow::{FlowLoss, PrefixContext, SuffixModel};
 pub use infer::{ChunkRequest, PredictedChunk};

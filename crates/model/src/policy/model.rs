@@ -7,7 +7,7 @@
 //! LLM's causal mask keeps real tokens from seeing the padding, and the suffix mask hides it from the
 //! suffix.
 
-use bridgevla_actions::ComponentSet;
+use bridgevla_actions::{ComponentSet, STATE_DIM};
 use candle_core::{DType, Device, Result, Tensor};
 use candle_nn::VarBuilder;
 use serde::{Deserialize, Serialize};
@@ -41,10 +41,21 @@ pub struct PolicyConfig {
     /// Euler steps at inference.
     #[serde(default = "five")]
     pub num_steps: usize,
+    /// Scale of the Gaussian noise the sampler starts from at inference (1 = the flow's own prior; below
+    /// 1 draws chunks nearer the flow's mean, as a sampling temperature).
+    #[serde(default = "one")]
+    pub noise_scale: f64,
+    /// Whether the action tokens take the proprioceptive state (an ablation; the paper's model has none).
+    #[serde(default)]
+    pub state_input: bool,
 }
 
 fn five() -> usize {
     5
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 impl PolicyConfig {
@@ -65,6 +76,8 @@ impl PolicyConfig {
             expert_mlp,
             suffix_attention: SuffixAttention::BlockCausal,
             num_steps: 5,
+            noise_scale: 1.0,
+            state_input: false,
         })
     }
 
@@ -109,6 +122,7 @@ impl BridgePolicy {
             cfg.horizon,
             cfg.suffix_attention,
             vlm.mrope().clone(),
+            cfg.state_input,
         )?;
         Ok(BridgePolicy {
             vlm,
@@ -273,9 +287,42 @@ impl BridgePolicy {
                 kv,
                 valid,
                 next_position,
+                state: None,
             },
             h,
         ))
+    }
+
+    /// Gives `ctx` its samples' proprioceptive states (`states[j]` for sample j; `None` where a sample has
+    /// none, as human data). A policy that takes no state ignores them.
+    pub fn attach_state(&self, ctx: &mut PrefixContext, states: &[Option<[f32; STATE_DIM]>]) -> Result<()> {
+        if !self.suffix.tokens.takes_state() {
+            return Ok(());
+        }
+        if states.len() != ctx.batch() {
+            return Err(candle_core::Error::Msg(format!(
+                "{} states for a batch of {}",
+                states.len(),
+                ctx.batch()
+            )));
+        }
+        let mut v = Vec::with_capacity(states.len() * (STATE_DIM + 1));
+        for s in states {
+            match s {
+                Some(s) => {
+                    v.extend_from_slice(s);
+                    v.push(1.0);
+                }
+                None => v.extend(std::iter::repeat_n(0.0, STATE_DIM + 1)),
+            }
+        }
+        // f32, as the noisy actions and τ the tokens are also built from.
+        ctx.state = Some(Tensor::from_vec(
+            v,
+            (states.len(), STATE_DIM + 1),
+            &self.device(),
+        )?);
+        Ok(())
     }
 
     /// Next-token cross-entropy through the LM head: `labels[j][i]` is the token that should follow

@@ -4,6 +4,8 @@
 //! - Input: per component `x_c: (b, k, d_c)` → its own projection `d_c → width`; time enters as in pi0,
 //!   `W_out · swish(W_in · [W_c·x ; sincos(τ)])` with one time MLP shared by the blocks, plus a learned
 //!   per-component embedding. Absent blocks are fed zeros.
+//! - Optional proprioceptive state (an ablation; [`bridgevla_actions::robot_state`]): `W_s · [s ; 1]`, no
+//!   bias, added to every token; a sample without a state (human data) feeds zeros, so nothing is added.
 //! - Output: the expert's hidden states of each block → its own projection `width → d_c`.
 //! - Mask `(b, 1, 3k, p + 3k)`: present tokens see every valid prefix token; block-causal between blocks
 //!   (a block sees itself and every earlier present block), or bidirectional as an option; nothing attends
@@ -11,7 +13,7 @@
 //! - Positions: token i of every block gets `P + i`, P one past the prefix's largest position, on all three
 //!   M-RoPE axes (timestep-aligned, so dropping a block shifts nothing).
 
-use bridgevla_actions::{Component, ComponentSet};
+use bridgevla_actions::{Component, ComponentSet, STATE_DIM};
 use candle_core::{D, DType, Device, Result, Tensor};
 use candle_nn::VarBuilder;
 
@@ -61,12 +63,14 @@ pub struct ActionTokens {
     time_in: Linear,
     time_out: Linear,
     component_emb: Tensor,
+    /// `STATE_DIM + 1 → width` (the extra input is 1 where a state is present), when the policy takes one.
+    state_proj: Option<Linear>,
     width: usize,
     horizon: usize,
 }
 
 impl ActionTokens {
-    pub fn new(vb: VarBuilder, width: usize, horizon: usize) -> Result<Self> {
+    pub fn new(vb: VarBuilder, width: usize, horizon: usize, state: bool) -> Result<Self> {
         let in_proj = Component::ALL
             .iter()
             .map(|c| {
@@ -103,17 +107,26 @@ impl ActionTokens {
             time_in: Linear::new(vb.pp("action_time_mlp_in"), 2 * width, width, true)?,
             time_out: Linear::new(vb.pp("action_time_mlp_out"), width, width, true)?,
             component_emb,
+            state_proj: state
+                .then(|| Linear::new(vb.pp("state_proj"), STATE_DIM + 1, width, false))
+                .transpose()?,
             width,
             horizon,
         })
+    }
+
+    /// Whether the tokens take a proprioceptive state.
+    pub fn takes_state(&self) -> bool {
+        self.state_proj.is_some()
     }
 
     pub fn horizon(&self) -> usize {
         self.horizon
     }
 
-    /// `x[c]: (b, k, d_c)` for the three components and `tau: (b)` -> tokens `(b, 3k, width)`.
-    pub fn embed(&self, x: &[Tensor; 3], tau: &Tensor) -> Result<Tensor> {
+    /// `x[c]: (b, k, d_c)` for the three components, `tau: (b)` and, when the tokens take one, the state
+    /// `(b, STATE_DIM + 1)` -> tokens `(b, 3k, width)`.
+    pub fn embed(&self, x: &[Tensor; 3], tau: &Tensor, state: Option<&Tensor>) -> Result<Tensor> {
         let (b, k) = (tau.dim(0)?, self.horizon);
         let t = sincos_time(tau, self.width)?
             .unsqueeze(1)?
@@ -126,7 +139,11 @@ impl ActionTokens {
             let e = self.component_emb.narrow(0, i, 1)?.unsqueeze(0)?; // (1, 1, width)
             blocks.push(h.broadcast_add(&e)?);
         }
-        Tensor::cat(&blocks, 1)
+        let tokens = Tensor::cat(&blocks, 1)?;
+        match (&self.state_proj, state) {
+            (Some(proj), Some(s)) => tokens.broadcast_add(&proj.forward(s)?.unsqueeze(1)?),
+            _ => Ok(tokens),
+        }
     }
 
     /// Expert outputs `(b, 3k, width)` -> per-component velocities `(b, k, d_c)`.

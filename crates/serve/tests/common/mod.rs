@@ -73,6 +73,7 @@ pub fn observation(prompt: &str, first_byte: u8) -> Observation {
         right_wrist: None,
         prompt: prompt.into(),
         eef_pose: None,
+        gripper: None,
         return_wrist3d: false,
         prev_actions: None,
         delay: 0,
