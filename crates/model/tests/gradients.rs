@@ -6,7 +6,7 @@
 //! catches a layer that silently drops gradients.
 
 use bridgevla_model::layers::rms_norm::{rms_norm, rms_norm_composite};
-use bridgevla_model::layers::softmax::softmax_composite;
+use bridgevla_model::layers::softmax::{scaled_masked_softmax, softmax_composite};
 use bridgevla_model::layers::{
     RotaryTable, causal_mask, scaled_dot_product_attention, silu_mul, softmax_last_dim,
 };
@@ -106,6 +106,30 @@ fn softmax_matches_finite_differences_with_masked_entries() {
     check_fd("softmax composite", &[tensor(&[2, 3, 4], 3)], |x| {
         softmax_composite(&x[0].broadcast_add(&mask)?)
     });
+    // Attention's fused form: two query heads folded into the rows, one mask per batch element.
+    let masks = Tensor::cat(&[&mask, &mask.flip(&[1]).unwrap()], 0)
+        .unwrap()
+        .unsqueeze(1)
+        .unwrap();
+    check_fd("scaled masked softmax", &[tensor(&[2, 2, 6, 4], 30)], |x| {
+        scaled_masked_softmax(&x[0], 0.7, Some(&masks))
+    });
+    check_fd("scaled softmax", &[tensor(&[2, 2, 6, 4], 31)], |x| {
+        scaled_masked_softmax(&x[0], 1.3, None)
+    });
+}
+
+/// `softmax(scale · x + mask)` one op at a time, the mask `(b or 1, 1, s_q, s_k)` broadcast over
+/// the heads and the query groups folded into `x`'s rows.
+fn scaled_masked_softmax_composite(x: &Tensor, scale: f64, mask: &Tensor) -> candle_core::Result<Tensor> {
+    let (b, h, rows, s_k) = x.dims4()?;
+    let s_q = mask.dim(2)?;
+    let scores = (x * scale)?.reshape((b, h, rows / s_q, s_q, s_k))?;
+    softmax_composite(
+        &scores
+            .broadcast_add(&mask.unsqueeze(1)?)?
+            .reshape((b, h, rows, s_k))?,
+    )
 }
 
 #[test]
@@ -241,6 +265,16 @@ fn fused_kernels_have_the_composite_gradients_in_f32() {
         |x| softmax_last_dim(&x[0]),
         |x| softmax_composite(&x[0]),
     );
+    // Additive masks of any finite values: one per batch element, one for all, one per key only.
+    for (i, mask_shape) in [[3, 1, 41, 53], [1, 1, 41, 53], [3, 1, 1, 53]].iter().enumerate() {
+        let mask = tensor(mask_shape, 40 + i as u64).to_dtype(DType::F32).unwrap();
+        fused_grads_match_composite(
+            "scaled masked softmax",
+            &[tensor(&[3, 2, 82, 53], 27)],
+            |x| scaled_masked_softmax(&x[0], 0.6, Some(&mask)),
+            |x| scaled_masked_softmax_composite(&x[0], 0.6, &mask),
+        );
+    }
     let angles: Vec<f32> = values(2 * 29 * 12, 23)
         .iter()
         .map(|v| (*v * 4.0) as f32)
@@ -401,4 +435,57 @@ fn fused_kernels_name_mismatched_operands() {
     let q = Var::from_tensor(&tensor(&[1, 2, 4, 4], 32).to_dtype(DType::F32).unwrap()).unwrap();
     let err = rt.apply(q.as_tensor()).unwrap_err().to_string();
     assert!(err.contains("needs cos and sin of [1, 4, 2]"), "{err}");
+}
+
+#[test]
+fn backward_sums_every_contribution_and_keeps_gradients_contiguous() {
+    // candle's backward is patched (vendor/README.md): a first contribution is stored, not added to
+    // zeros. `x` reaches the loss three times (a transposed view into a product, a square, itself),
+    // `w` once: ∂/∂x Σ(xᵀ·w + (x ⊙ x)ᵀ·1 + x) and ∂/∂w checked against their closed forms, and both
+    // gradients contiguous, as their variables (a transpose's gradient is a transposed view).
+    let x = Var::from_tensor(&tensor(&[3, 4], 50)).unwrap();
+    let w = Var::from_tensor(&tensor(&[3, 5], 51)).unwrap();
+    let ones = Tensor::ones((3, 5), DType::F64, &Device::Cpu).unwrap();
+    let xt = x.as_tensor().t().unwrap();
+    let loss = (xt.matmul(w.as_tensor()).unwrap().sum_all().unwrap()
+        + x.as_tensor()
+            .sqr()
+            .unwrap()
+            .t()
+            .unwrap()
+            .matmul(&ones)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+        + x.as_tensor().sum_all().unwrap())
+    .unwrap();
+    let grads = loss.backward().unwrap();
+    let (gx, gw) = (grads.get(&x).unwrap(), grads.get(&w).unwrap());
+    assert!(gx.is_contiguous() && gw.is_contiguous());
+    // ∂/∂x: Σ_j w[i, j] (the product) + 2·x·5 (the squares, summed over 5 columns) + 1.
+    let w_rows = w
+        .as_tensor()
+        .sum_keepdim(1)
+        .unwrap()
+        .broadcast_as((3, 4))
+        .unwrap();
+    let want_x = ((w_rows + (x.as_tensor() * 10.0).unwrap()).unwrap() + 1.0).unwrap();
+    // ∂/∂w: Σ_k x[i, k], the same for every column.
+    let want_w = x
+        .as_tensor()
+        .sum_keepdim(1)
+        .unwrap()
+        .broadcast_as((3, 5))
+        .unwrap();
+    for (got, want) in [(gx, want_x), (gw, want_w)] {
+        let d = (got - want)
+            .unwrap()
+            .abs()
+            .unwrap()
+            .max_all()
+            .unwrap()
+            .to_scalar::<f64>()
+            .unwrap();
+        assert!(d < 1e-12, "gradient off by {d}");
+    }
 }

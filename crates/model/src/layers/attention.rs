@@ -22,7 +22,8 @@
 
 use candle_core::{DType, Device, Result, Tensor};
 
-use super::{matmul, softmax_last_dim};
+use super::matmul;
+use super::softmax::scaled_masked_softmax;
 
 /// `softmax(q·kᵀ·scale + mask)·v` with grouped-query heads; see the module doc for shapes.
 pub fn scaled_dot_product_attention(
@@ -33,24 +34,13 @@ pub fn scaled_dot_product_attention(
     scale: f64,
 ) -> Result<Tensor> {
     let (b, h, s_q, d) = q.dims4()?;
-    let (_, h_kv, s_k, _) = k.dims4()?;
+    let h_kv = k.dim(1)?;
     if h % h_kv != 0 {
         candle_core::bail!("attention: {h} query heads is not a multiple of {h_kv} kv heads")
     }
     let g = h / h_kv;
     let q = q.contiguous()?.reshape((b, h_kv, g * s_q, d))?;
-    let scores = (matmul(&q, &k.t()?)? * scale)?;
-    let scores = match mask {
-        Some(m) => {
-            let m = m.to_dtype(scores.dtype())?.unsqueeze(1)?; // (b, 1, 1, s_q, s_k)
-            scores
-                .reshape((b, h_kv, g, s_q, s_k))?
-                .broadcast_add(&m)?
-                .reshape((b, h_kv, g * s_q, s_k))?
-        }
-        None => scores,
-    };
-    let probs = softmax_last_dim(&scores)?;
+    let probs = scaled_masked_softmax(&matmul(&q, &k.t()?)?, scale, mask)?;
     matmul(&probs, v)?.reshape((b, h, s_q, d))
 }
 

@@ -17,11 +17,11 @@
 //! # Ok::<(), candle_core::Error>(())
 //! ```
 
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, D, DType, Layout, Result, Shape, Tensor};
+use candle_core::{CpuStorage, CustomOp2, CustomOp3, D, DType, Layout, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 use super::is_tracked;
-use super::rows::{Real, fused_cpu, map_rows, real_storages};
+use super::rows::{Real, column_sums, fused_cpu, last_dim, map_rows, real_storages};
 
 /// RMSNorm over the last dimension, differentiable whenever `x` or `w` is tracked.
 pub fn rms_norm(x: &Tensor, w: &Tensor, eps: f64) -> Result<Tensor> {
@@ -75,21 +75,12 @@ fn inv_rms<T: Real>(row: &[T], eps: f64) -> T {
     T::one() / (ms + T::from_f64(eps)).sqrt()
 }
 
-/// `y = x · r · w` per row of `n`; with `w = None`, the normalised `x · r`.
-fn rms_norm_rows<T: Real>(x: &[T], w: Option<&[T]>, n: usize, eps: f64) -> Vec<T> {
-    map_rows(x, n, |_, row, out| {
+/// `y = x · r · w` per row.
+fn rms_norm_rows<T: Real>(x: &[T], w: &[T], eps: f64) -> Vec<T> {
+    map_rows(x, w.len(), |_, row, out| {
         let r = inv_rms(row, eps);
-        match w {
-            Some(w) => {
-                for ((o, &v), &w) in out.iter_mut().zip(row).zip(w) {
-                    *o = v * r * w;
-                }
-            }
-            None => {
-                for (o, &v) in out.iter_mut().zip(row) {
-                    *o = v * r;
-                }
-            }
+        for ((o, &v), &w) in out.iter_mut().zip(row).zip(w) {
+            *o = v * r * w;
         }
     })
 }
@@ -122,7 +113,7 @@ impl CustomOp2 for RmsNormOp {
     ) -> Result<(CpuStorage, Shape)> {
         check_weight(self.name(), l1, l2)?;
         let out = real_storages!(self.name(), (s1, l1, "x", s2, l2, "w"), |x, w| {
-            rms_norm_rows(x, Some(w), w.len(), self.eps)
+            rms_norm_rows(x, w, self.eps)
         });
         Ok((out, l1.shape().clone()))
     }
@@ -136,9 +127,13 @@ impl CustomOp2 for RmsNormOp {
     ) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let g = g.contiguous()?;
         let dx = x.apply_op3_no_bwd(w, &g, &RmsNormGradX { eps: self.eps })?;
-        let n = w.elem_count();
-        let normalised = x.apply_op1_no_bwd(&Normalise { eps: self.eps, n })?;
-        let dw = (g * normalised)?.reshape(((), n))?.sum(0)?;
+        let dw = x.apply_op2_no_bwd(
+            &g,
+            &RmsNormGradW {
+                eps: self.eps,
+                n: w.elem_count(),
+            },
+        )?;
         Ok((Some(dx), Some(dw)))
     }
 }
@@ -151,23 +146,50 @@ fn check_weight(name: &str, lx: &Layout, lw: &Layout) -> Result<()> {
     Ok(())
 }
 
-/// `x · r` per row of `n`: the normalised input, for `∂w`.
+/// The backward kernel of [`RmsNormOp`] for `w`: `(x, g) -> ∂w = Σ_rows g ⊙ x·r`, one pass over both
+/// ([`column_sums`]) instead of a product tensor and candle's reduction over dim 0.
 #[derive(Debug, Clone, Copy)]
-struct Normalise {
+struct RmsNormGradW {
     eps: f64,
     n: usize,
 }
 
-impl CustomOp1 for Normalise {
+impl CustomOp2 for RmsNormGradW {
     fn name(&self) -> &'static str {
-        "bridgevla-rms-normalise"
+        "bridgevla-rms-norm-grad-w"
     }
 
-    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
-        let out = real_storages!(self.name(), (s, l, "x"), |x| rms_norm_rows(
-            x, None, self.n, self.eps
-        ));
-        Ok((out, l.shape().clone()))
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        if l1.dims() != l2.dims() || last_dim(l1) != self.n {
+            candle_core::bail!(
+                "{}: x {:?} and its gradient {:?} for rows of {}",
+                self.name(),
+                l1.dims(),
+                l2.dims(),
+                self.n
+            )
+        }
+        let n = self.n;
+        let out = real_storages!(self.name(), (s1, l1, "x", s2, l2, "g"), |x, g| {
+            let rows = x.len() / n.max(1);
+            let r: Vec<_> = x
+                .chunks_exact(n.max(1))
+                .map(|row| inv_rms(row, self.eps))
+                .collect();
+            column_sums(rows, n, |i, cols, acc| {
+                let (x, g) = (&x[i * n..(i + 1) * n], &g[i * n..(i + 1) * n]);
+                for ((a, &x), &g) in acc.iter_mut().zip(&x[cols.clone()]).zip(&g[cols]) {
+                    *a = *a + g * (x * r[i]);
+                }
+            })
+        });
+        Ok((out, Shape::from(n)))
     }
 }
 

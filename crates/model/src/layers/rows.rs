@@ -65,6 +65,34 @@ pub fn map_rows<T: Real>(x: &[T], n: usize, f: impl Fn(usize, &[T], &mut [T]) + 
     out
 }
 
+/// `out[j] = Σ_i term(i, j)` over `rows` rows of `n` columns, where `add_row(i, cols, acc)` adds row `i`'s
+/// terms of the columns `cols` into `acc` (`acc[c]` is column `cols.start + c`). Threads share the
+/// columns, not the rows, so every column sums its rows in order, 0 to `rows − 1`, whatever the thread
+/// count: the result is the same bits on any machine. Bias and norm-weight gradients (a sum over every
+/// row of a batch) take one pass instead of candle's strided reduction over dim 0.
+pub fn column_sums<T: Real>(
+    rows: usize,
+    n: usize,
+    add_row: impl Fn(usize, std::ops::Range<usize>, &mut [T]) + Sync,
+) -> Vec<T> {
+    // Columns per task: whole cache lines of f32s, and enough rows·columns to amortise the hand-off.
+    const ELEMENTS_PER_TASK: usize = 16 * 1024;
+    let width = (ELEMENTS_PER_TASK / rows.max(1)).max(64).next_multiple_of(16);
+    let width = width.min(n.div_ceil(2).next_multiple_of(16)).max(1);
+    let mut out = vec![T::zero(); n];
+    let tasks = n.div_ceil(width);
+    let ptr = OutPtr(out.as_mut_ptr());
+    run_tasks(tasks, |task| {
+        let cols = task * width..((task + 1) * width).min(n);
+        // SAFETY: `out` holds n elements and outlives this call; tasks cover disjoint column ranges.
+        let acc = unsafe { std::slice::from_raw_parts_mut(ptr.get().add(cols.start), cols.len()) };
+        for i in 0..rows {
+            add_row(i, cols.clone(), acc);
+        }
+    });
+    out
+}
+
 /// Runs `run(0..tasks)`, on the calling thread alone for one task, else shared over candle's CPU
 /// pool, whose threads claim the tasks one at a time. candle's elementwise ops already keep these
 /// threads busy (its idle workers spin before they park): a second pool would put four busy threads
@@ -139,3 +167,40 @@ macro_rules! real_storages {
     };
 }
 pub(crate) use real_storages;
+
+/// `t: (..., n) -> (n)`, summed over every leading index (a bias's gradient), untracked: on the CPU in f32
+/// and f64 one [`column_sums`] pass, elsewhere candle's reduction.
+pub fn sum_leading(t: &candle_core::Tensor) -> Result<candle_core::Tensor> {
+    let n = t.dims().last().copied().unwrap_or(1);
+    if fused_cpu(t) {
+        t.contiguous()?.apply_op1_no_bwd(&SumLeading)
+    } else {
+        t.reshape(((), n))?.sum(0)
+    }
+}
+
+/// The CPU kernel of [`sum_leading`].
+struct SumLeading;
+
+impl candle_core::CustomOp1 for SumLeading {
+    fn name(&self) -> &'static str {
+        "bridgevla-sum-leading"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s: &candle_core::CpuStorage,
+        l: &Layout,
+    ) -> Result<(candle_core::CpuStorage, candle_core::Shape)> {
+        use candle_core::CpuStorage;
+        let n = last_dim(l);
+        let out = real_storages!(self.name(), (s, l, "t"), |t| {
+            column_sums(t.len() / n.max(1), n, |i, cols, acc| {
+                for (a, &v) in acc.iter_mut().zip(&t[i * n + cols.start..i * n + cols.end]) {
+                    *a = *a + v;
+                }
+            })
+        });
+        Ok((out, candle_core::Shape::from(n)))
+    }
+}

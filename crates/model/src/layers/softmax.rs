@@ -55,12 +55,13 @@ fn softmax_rows<T: Real>(x: &[T], n: usize) -> Vec<T> {
 }
 
 /// `∂x = y ⊙ (g − Σ g ⊙ y)` per row, from the output `y` and its gradient `g`.
-fn softmax_grad_rows<T: Real>(y: &[T], g: &[T], n: usize) -> Vec<T> {
+fn softmax_grad_rows<T: Real>(y: &[T], g: &[T], n: usize, scale: T) -> Vec<T> {
     map_rows(y, n, |i, y, out| {
         let g = &g[i * n..(i + 1) * n];
         let dot: T = y.iter().zip(g).map(|(&a, &b)| a * b).sum();
         for ((o, &y), &g) in out.iter_mut().zip(y).zip(g) {
-            *o = y * (g - dot);
+            // Scaled after the product, as `x * scale` would be: a scale of 1 changes no bit.
+            *o = y * (g - dot) * scale;
         }
     })
 }
@@ -77,13 +78,18 @@ impl CustomOp1 for SoftmaxLastDim {
     }
 
     fn bwd(&self, _x: &Tensor, y: &Tensor, g: &Tensor) -> Result<Option<Tensor>> {
-        Ok(Some(y.apply_op2_no_bwd(&g.contiguous()?, &SoftmaxGrad)?))
+        Ok(Some(y.apply_op2_no_bwd(
+            &g.contiguous()?,
+            &SoftmaxGrad { scale: 1.0 },
+        )?))
     }
 }
 
 /// The backward kernel of [`SoftmaxLastDim`]: `(y, g) -> ∂x`.
 #[derive(Debug, Clone, Copy)]
-struct SoftmaxGrad;
+struct SoftmaxGrad {
+    scale: f64,
+}
 
 impl CustomOp2 for SoftmaxGrad {
     fn name(&self) -> &'static str {
@@ -99,8 +105,174 @@ impl CustomOp2 for SoftmaxGrad {
     ) -> Result<(CpuStorage, Shape)> {
         let n = last_dim(l1);
         let out = real_storages!(self.name(), (s1, l1, "y", s2, l2, "g"), |y, g| softmax_grad_rows(
-            y, g, n
+            y,
+            g,
+            n,
+            Real::from_f64(self.scale)
         ));
         Ok((out, l1.shape().clone()))
+    }
+}
+
+/// Attention's probabilities `softmax(scale · x + mask)`, differentiable in `x` (the mask is a constant).
+///
+/// `x: (b, m, g·s_q, s_k)`, its rows in query order innermost (as attention folds the grouped heads),
+/// `mask: (b or 1, 1, s_q, s_k)`. Tracked on the CPU (f32, f64) it is one fused pass per row, and its
+/// backward one more, `∂x = scale · y ⊙ (g − Σ g ⊙ y)`: no scaled-scores, masked-scores or broadcast-mask
+/// tensors, each of which would otherwise cost the backward pass a gradient of the scores' size.
+/// Elsewhere, and for other mask shapes, the ops one by one (the same values: `x·scale`, then `+ mask`).
+pub fn scaled_masked_softmax(x: &Tensor, scale: f64, mask: Option<&Tensor>) -> Result<Tensor> {
+    let (b, _, rows, s_k) = x.dims4()?;
+    let fused = is_tracked(x) && fused_cpu(x);
+    match mask {
+        None if fused => x.contiguous()?.apply_op1(ScaledSoftmax { scale }),
+        None => softmax_last_dim(&(x * scale)?),
+        Some(m) => {
+            let m = m.to_dtype(x.dtype())?;
+            let (m_b, _, s_q, _) = m.dims4()?;
+            let fits = m.dims()[1] == 1 && m.dims()[3] == s_k && s_q > 0 && rows % s_q == 0;
+            if fused && fits && (m_b == 1 || m_b == b) {
+                x.contiguous()?.apply_op2(
+                    &m.contiguous()?,
+                    MaskedSoftmax {
+                        scale,
+                        s_q,
+                        rows_per_mask: if m_b == 1 {
+                            usize::MAX
+                        } else {
+                            x.elem_count() / (b * s_k)
+                        },
+                    },
+                )
+            } else {
+                let (_, h, _, _) = x.dims4()?;
+                let scores = (x * scale)?.reshape((b, h, rows / s_q.max(1), s_q, s_k))?;
+                softmax_last_dim(
+                    &scores
+                        .broadcast_add(&m.unsqueeze(1)?)?
+                        .reshape((b, h, rows, s_k))?,
+                )
+            }
+        }
+    }
+}
+
+/// `softmax(scale · x + mask)` per row; `mask_row(i)` is row i's mask (None: no mask).
+fn scaled_softmax_rows<'m, T: Real>(
+    x: &[T],
+    n: usize,
+    scale: T,
+    mask_row: impl Fn(usize) -> Option<&'m [T]> + Sync,
+) -> Vec<T> {
+    map_rows(x, n, |i, row, out| {
+        match mask_row(i) {
+            Some(m) => {
+                for ((o, &v), &m) in out.iter_mut().zip(row).zip(m) {
+                    *o = v * scale + m;
+                }
+            }
+            None => {
+                for (o, &v) in out.iter_mut().zip(row) {
+                    *o = v * scale;
+                }
+            }
+        }
+        let max = out.iter().fold(T::neg_infinity(), |m, &v| m.max(v));
+        out.iter_mut().for_each(|o| *o = (*o - max).exp());
+        let inv = T::one() / out.iter().copied().sum::<T>();
+        out.iter_mut().for_each(|o| *o = *o * inv);
+    })
+}
+
+/// The backward of both scaled forms: `scale · y ⊙ (g − Σ g ⊙ y)`.
+fn scaled_softmax_grad(y: &Tensor, g: &Tensor, scale: f64) -> Result<Tensor> {
+    y.apply_op2_no_bwd(&g.contiguous()?, &SoftmaxGrad { scale })
+}
+
+/// [`scaled_masked_softmax`] without a mask.
+#[derive(Debug, Clone, Copy)]
+struct ScaledSoftmax {
+    scale: f64,
+}
+
+impl CustomOp1 for ScaledSoftmax {
+    fn name(&self) -> &'static str {
+        "bridgevla-scaled-softmax"
+    }
+
+    fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
+        let n = last_dim(l);
+        let out = real_storages!(self.name(), (s, l, "x"), |x| scaled_softmax_rows(
+            x,
+            n,
+            Real::from_f64(self.scale),
+            |_| None
+        ));
+        Ok((out, l.shape().clone()))
+    }
+
+    fn bwd(&self, _x: &Tensor, y: &Tensor, g: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(scaled_softmax_grad(y, g, self.scale)?))
+    }
+}
+
+/// [`scaled_masked_softmax`] with a mask of `s_q` rows per mask batch, `rows_per_mask` rows of `x` to
+/// each (`usize::MAX`: one mask for every row).
+#[derive(Debug, Clone, Copy)]
+struct MaskedSoftmax {
+    scale: f64,
+    s_q: usize,
+    rows_per_mask: usize,
+}
+
+impl CustomOp2 for MaskedSoftmax {
+    fn name(&self) -> &'static str {
+        "bridgevla-masked-softmax"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let n = last_dim(l1);
+        let (s_q, per) = (self.s_q, self.rows_per_mask);
+        let (rows, masks) = (
+            l1.shape().elem_count() / n.max(1),
+            l2.shape().elem_count() / (s_q * n).max(1),
+        );
+        let consistent = l2.shape().elem_count() == masks * s_q * n
+            && if per == usize::MAX {
+                masks == 1
+            } else {
+                masks * per == rows && rows % s_q == 0
+            };
+        if !consistent {
+            candle_core::bail!(
+                "{}: a mask of {:?} for scores of {:?} ({s_q} queries)",
+                self.name(),
+                l2.dims(),
+                l1.dims()
+            )
+        }
+        let out = real_storages!(self.name(), (s1, l1, "x", s2, l2, "mask"), |x, m| {
+            scaled_softmax_rows(x, n, Real::from_f64(self.scale), |i| {
+                let r = if per == usize::MAX { 0 } else { i / per } * s_q + i % s_q;
+                Some(&m[r * n..(r + 1) * n])
+            })
+        });
+        Ok((out, l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        _x: &Tensor,
+        _mask: &Tensor,
+        y: &Tensor,
+        g: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        Ok((Some(scaled_softmax_grad(y, g, self.scale)?), None))
     }
 }

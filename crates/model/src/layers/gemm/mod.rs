@@ -378,12 +378,12 @@ impl candle_core::CustomOp3 for GemmBias {
         &self,
         a: &Tensor,
         b: &Tensor,
-        bias: &Tensor,
+        _bias: &Tensor,
         _res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (grad_a, grad_b) = product_grads(a, b, grad)?;
-        let grad_bias = grad.reshape(((), bias.elem_count()))?.sum(0)?;
+        let grad_bias = crate::layers::rows::sum_leading(grad)?;
         Ok((Some(grad_a), Some(grad_b), Some(grad_bias)))
     }
 }
