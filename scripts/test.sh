@@ -6,22 +6,51 @@ bash scripts/setup.sh
 source scripts/env.sh
 # Formatting is checked without a build; the tests are one build of the whole workspace.
 cargo fmt --all -- --check
-# Tests that cannot run a CPU kernel path here (no AVX-512, say) append one `SKIP` line each to this
-# log (bridgevla_model::testing); it is this run's own file, so runs sharing the target folder do not
-# mix, and its summary is printed after the tests, passed or failed.
+# Tests that cannot run an optional check here (a CPU kernel path, openpi's Python client, a GPU)
+# append one `SKIP <category>: <reason> (<binary>: <test>)` line each to this log
+# (bridgevla_model::testing); it is this run's own file, so runs sharing the target folder do not mix,
+# and its summary is printed after the tests, passed or failed.
 mkdir -p "$CARGO_TARGET_DIR"
 export BRIDGEVLA_SKIP_LOG
 BRIDGEVLA_SKIP_LOG=$(mktemp "$CARGO_TARGET_DIR/bridgevla-skips.XXXXXX")
+
+# What must not be skipped (BRIDGEVLA_REQUIRE, a comma list of categories): what setup.sh installs and
+# the kernel paths this CPU has, so that neither can go missing silently. A value set by the caller,
+# even an empty one, wins.
+if [ -z "${BRIDGEVLA_REQUIRE+set}" ]; then
+  require=()
+  # setup.sh installs openpi-client; in CI a failed install must fail the run, and elsewhere a
+  # working install that the tests do not find is a bug.
+  if [ "${CI:-}" = true ] || "$BRIDGEVLA_PYTHON" -c "import openpi_client" >/dev/null 2>&1; then
+    require+=(python)
+  fi
+  if [ -r /proc/cpuinfo ]; then
+    flags=" $(grep -m1 '^flags' /proc/cpuinfo | cut -d: -f2) "
+    # The same features CpuKernels::missing_feature asks for.
+    [[ $flags == *" avx2 "* && $flags == *" fma "* ]] && require+=(avx2)
+    [[ $flags == *" avx512f "* ]] && require+=(avx512)
+  fi
+  BRIDGEVLA_REQUIRE=$(IFS=,; echo "${require[*]}")
+fi
+export BRIDGEVLA_REQUIRE
+echo "test: checks that must not be skipped (BRIDGEVLA_REQUIRE): ${BRIDGEVLA_REQUIRE:-none}"
+
 status=0
 cargo test --workspace --locked "$@" || status=$?
 echo
-if [ -s "$BRIDGEVLA_SKIP_LOG" ]; then
-  echo "CPU kernel paths the tests skipped on this machine ($(grep -c . "$BRIDGEVLA_SKIP_LOG") in all), by reason:"
-  sed -E 's/ \([^()]*\)$//' "$BRIDGEVLA_SKIP_LOG" | sort | uniq -c | sed 's/^/  /'
+log=$BRIDGEVLA_SKIP_LOG
+if [ -s "$log" ]; then
+  echo "Optional checks the tests skipped on this machine ($(grep -c '^SKIP' "$log" || true) in all), by reason:"
+  # `SKIP cat: reason (binary: test)` -> `cat: reason`, counted.
+  grep '^SKIP' "$log" | sed -E 's/^SKIP //; s/ \([^()]*\)$//' | sort | uniq -c | sed 's/^/  /' || true
   echo "and by test:"
-  sort "$BRIDGEVLA_SKIP_LOG" | sed 's/^/  /'
+  grep '^SKIP' "$log" | sed -E 's/^SKIP //' | sort | sed 's/^/  /' || true
+  if grep -q '^FAIL' "$log"; then
+    echo "Required checks that could not run (BRIDGEVLA_REQUIRE=$BRIDGEVLA_REQUIRE), each a failed test:"
+    grep '^FAIL' "$log" | sed -E 's/^FAIL //' | sort | sed 's/^/  /'
+  fi
 else
-  echo "CPU kernel paths the tests skipped on this machine: none."
+  echo "Optional checks the tests skipped on this machine: none."
 fi
-rm -f "$BRIDGEVLA_SKIP_LOG"
+rm -f "$log"
 exit "$status"

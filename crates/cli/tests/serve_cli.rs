@@ -176,7 +176,12 @@ fn bench_serve_prints_one_json_line() {
     if let Some(py) = &py {
         cmd.args(["--python", py, "--python-server", script]);
     } else {
-        eprintln!("openpi-client is not installed for BRIDGEVLA_PYTHON: benchmarking our server only");
+        // Our server is still benchmarked; only the openpi side is skipped.
+        bridgevla_model::testing::report_skip(
+            "python",
+            "bench_serve_prints_one_json_line",
+            "BRIDGEVLA_PYTHON does not import openpi_client and websockets: openpi's server not benchmarked",
+        );
     }
     let out = cmd.output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));

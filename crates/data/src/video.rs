@@ -36,6 +36,85 @@ fn verr(path: &Path, what: &str, e: impl std::fmt::Display) -> DataError {
     }
 }
 
+/// Opens `path` for demuxing. When FFmpeg cannot, the error adds what the file's top-level mp4 boxes
+/// show (a box cut short, no `moov` index), since FFmpeg's own message ("Invalid data found") does not
+/// say that the file is truncated.
+fn open_input(path: &Path) -> Result<ff::format::context::Input> {
+    ff::format::input(&path).map_err(|e| match mp4_damage(path) {
+        Some(why) => verr(path, "open", format!("{e} ({why})")),
+        None => verr(path, "open", e),
+    })
+}
+
+/// What is wrong with an mp4's top-level box layout (`size: u32 BE, type: 4 bytes`, `size` 1 for a
+/// 64-bit size after the type, 0 for "to the end of the file"), or `None` if it looks whole or is not
+/// an mp4 at all.
+fn mp4_damage(path: &Path) -> Option<String> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut f = std::fs::File::open(path).ok()?;
+    let len = f.metadata().ok()?.len();
+    let mut at = 0u64;
+    let mut boxes = Vec::new();
+    // Only the box headers are read: a video can be gigabytes.
+    while at + 8 <= len {
+        let mut head = [0u8; 16];
+        f.seek(SeekFrom::Start(at)).ok()?;
+        let n = (len - at).min(16) as usize;
+        f.read_exact(&mut head[..n]).ok()?;
+        let size32 = u32::from_be_bytes([head[0], head[1], head[2], head[3]]) as u64;
+        let kind = String::from_utf8_lossy(&head[4..8]).into_owned();
+        let size = match size32 {
+            0 => len - at,
+            1 if n == 16 => u64::from_be_bytes(head[8..16].try_into().ok()?),
+            _ => size32,
+        };
+        if boxes.is_empty() && kind != "ftyp" {
+            return None;
+        }
+        if size < 8 {
+            return Some(format!("box `{kind}` at byte {at} has size {size}"));
+        }
+        if at + size > len {
+            return Some(format!(
+                "truncated: box `{kind}` at byte {at} needs {size} bytes, the file has {} from there",
+                len - at
+            ));
+        }
+        boxes.push(kind);
+        at += size;
+    }
+    if boxes.is_empty() {
+        return None;
+    }
+    if at < len {
+        return Some(format!("truncated: {} stray bytes after the last box", len - at));
+    }
+    if !boxes.iter().any(|b| b == "moov") {
+        return Some(format!("no `moov` index box (boxes: {})", boxes.join(", ")));
+    }
+    None
+}
+
+/// The next packet, `None` at the end of the file. Unlike `Input::packets`, which silently retries
+/// past a read error (forever, on one that persists), an error is returned.
+fn read_packet(ictx: &mut ff::format::context::Input, path: &Path) -> Result<Option<ff::Packet>> {
+    let mut packet = ff::Packet::empty();
+    match packet.read(ictx) {
+        Ok(()) => Ok(Some(packet)),
+        Err(ff::Error::Eof) => Ok(None),
+        Err(e) => Err(verr(path, "read", e)),
+    }
+}
+
+/// The error for a stream that ends before the frame count its index lists.
+fn truncated(path: &Path, listed: i64, got: usize) -> DataError {
+    verr(
+        path,
+        "truncated",
+        format!("the index lists {listed} frames, the data ends after frame {got}"),
+    )
+}
+
 /// Properties of a video's first video stream.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VideoInfo {
@@ -46,10 +125,11 @@ pub struct VideoInfo {
     pub fps: f64,
 }
 
-/// Probes a file: size, frame rate, and its frame count by counting packets (no decoding).
+/// Probes a file: size, frame rate, and its frame count by counting packets (no decoding). A file
+/// whose data ends before the frame count its index lists (cut mid-stream) is an error.
 pub fn probe(path: &Path) -> Result<VideoInfo> {
     init()?;
-    let mut ictx = ff::format::input(&path).map_err(|e| verr(path, "open", e))?;
+    let mut ictx = open_input(path)?;
     let stream = ictx
         .streams()
         .best(ff::media::Type::Video)
@@ -65,11 +145,18 @@ pub fn probe(path: &Path) -> Result<VideoInfo> {
         .map_err(|e| verr(path, "codec", e))?;
     let dec = params.decoder().video().map_err(|e| verr(path, "codec", e))?;
     let (width, height) = (dec.width(), dec.height());
+    let listed = stream.frames();
     let mut frames = 0;
-    for (s, _) in ictx.packets() {
-        if s.index() == index {
+    while let Some(packet) = read_packet(&mut ictx, path)? {
+        if packet.stream() == index {
+            if packet.is_corrupt() {
+                return Err(truncated(path, listed, frames));
+            }
             frames += 1;
         }
+    }
+    if listed > frames as i64 {
+        return Err(truncated(path, listed, frames));
     }
     Ok(VideoInfo {
         width,
@@ -122,12 +209,13 @@ pub fn decode_at_times(path: &Path, times: &[f64]) -> Result<Vec<RgbImage>> {
     }
     let mut order: Vec<usize> = (0..times.len()).collect();
     order.sort_by(|&a, &b| times[a].total_cmp(&times[b]));
-    let mut ictx = ff::format::input(&path).map_err(|e| verr(path, "open", e))?;
+    let mut ictx = open_input(path)?;
     let stream = ictx
         .streams()
         .best(ff::media::Type::Video)
         .ok_or_else(|| verr(path, "open", "no video stream"))?;
     let index = stream.index();
+    let listed = stream.frames();
     let tb = stream.time_base();
     let tb = tb.numerator() as f64 / tb.denominator().max(1) as f64;
     let rate = stream.avg_frame_rate();
@@ -196,14 +284,32 @@ pub fn decode_at_times(path: &Path, times: &[f64]) -> Result<Vec<RgbImage>> {
             }
             Ok(())
         };
-    for (s, packet) in ictx.packets() {
-        if next >= order.len() {
+    let mut packets = 0;
+    // Where in the file a packet is, for errors: its time and the frame index that time gives.
+    let at = |p: &ff::Packet| {
+        let t = p.pts().or(p.dts()).unwrap_or(0) as f64 * tb;
+        format!("frame {} (at {t:.3} s)", (t / frame_dt).round() as i64)
+    };
+    while next < order.len() {
+        let Some(packet) = read_packet(&mut ictx, path)? else {
             break;
-        }
-        if s.index() != index {
+        };
+        if packet.stream() != index {
             continue;
         }
-        dec.send_packet(&packet).map_err(|e| verr(path, "decode", e))?;
+        if packet.is_corrupt() {
+            return Err(verr(
+                path,
+                "truncated",
+                format!(
+                    "{}: the packet is cut short (the index lists {listed} frames)",
+                    at(&packet)
+                ),
+            ));
+        }
+        packets += 1;
+        dec.send_packet(&packet)
+            .map_err(|e| verr(path, "decode", format!("{}: {e}", at(&packet))))?;
         receive(&mut dec, &mut next, &mut prev)?;
     }
     if next < order.len() {
@@ -217,6 +323,10 @@ pub fn decode_at_times(path: &Path, times: &[f64]) -> Result<Vec<RgbImage>> {
             match &last {
                 Some((t, img)) if times[k] <= t + 0.5 * frame_dt + 1e-6 => *slot = Some(img.clone()),
                 _ => {
+                    // Read from the start, fewer packets than the index lists means the data was cut.
+                    if first <= 1.0 && listed > packets as i64 {
+                        return Err(truncated(path, listed, packets));
+                    }
                     return Err(verr(
                         path,
                         "frame",

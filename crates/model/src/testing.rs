@@ -1,28 +1,40 @@
-//! Support for tests, here and in other crates: which CPU kernel paths a test runs, and a record of
-//! the ones it cannot run on this CPU instead of a silent early return.
+//! Support for tests, here and in other crates: one record of every optional check a test could not
+//! run here (a CPU kernel path, openpi's Python client, a GPU), instead of a silent early return, and
+//! a switch that turns such a skip into a failure where the check must run.
 //!
-//! A skipped path is one line, `SKIP avx512: CPU lacks avx512f (gemm: packed_weights)`, written straight to
-//! the process's stderr (the test harness captures only `eprintln!`, so `cargo test` shows the line
-//! for passing tests too) and appended to the skip log: `$BRIDGEVLA_SKIP_LOG` if set, else
-//! `$CARGO_TARGET_DIR/bridgevla-skips.txt`, else that file in the target folder above the test
-//! binary. Each line is one `write` to a file opened with `O_APPEND`, so tests running in parallel
-//! threads and processes do not interleave. `scripts/test.sh` empties the log before `cargo test`
-//! and prints a summary of it afterwards.
+//! A skip is one line, `SKIP <category>: <reason> (<binary>: <test>)` (for example `SKIP avx512: CPU
+//! lacks avx512f (gemm: packed_weights)`), written straight to the process's stderr (the test harness
+//! captures only `eprintln!`, so `cargo test` shows the line for passing tests too) and appended to
+//! the skip log: `$BRIDGEVLA_SKIP_LOG` if set, else `$CARGO_TARGET_DIR/bridgevla-skips.txt`, else that
+//! file in the target folder above the test binary. Each line is one `write` to a file opened with
+//! `O_APPEND`, so tests running in parallel threads and processes do not interleave.
+//!
+//! Categories are short lower-case names: a kernel path's name (`avx2`, `avx512`), `python` (an
+//! interpreter with `openpi-client`), `cuda` (a GPU, or a build with `--features cuda`), `multi-gpu`.
+//! `BRIDGEVLA_REQUIRE` is a comma list of them (any case, `all` for every one): a skip of a listed
+//! category is logged as `FAIL` instead of `SKIP` and fails the test with a message that says what was
+//! required and why it could not run. `scripts/test.sh` sets it for what `scripts/setup.sh` installs
+//! and the CPU features `/proc/cpuinfo` lists, and prints a summary of the log grouped by reason.
 //!
 //! ```
 //! use bridgevla_model::layers::cpu_kernels::CpuKernels;
-//! use bridgevla_model::testing::kernels_to_test;
+//! use bridgevla_model::testing::{is_required, kernels_to_test};
 //! let paths = kernels_to_test("doc", &[CpuKernels::Portable]);
 //! assert_eq!(paths, vec![CpuKernels::Portable]);
+//! assert!(is_required("python, AVX2", "avx2"));
+//! assert!(!is_required("python", "cuda"));
 //! ```
 
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use crate::layers::cpu_kernels::CpuKernels;
 
 /// The environment variable naming the skip log.
 pub const SKIP_LOG_ENV: &str = "BRIDGEVLA_SKIP_LOG";
+
+/// The environment variable listing the categories that must not be skipped.
+pub const REQUIRE_ENV: &str = "BRIDGEVLA_REQUIRE";
 
 /// The skip log's path (see the module doc), or `None` when neither variable is set and the target
 /// folder cannot be found from the running binary.
@@ -36,6 +48,14 @@ pub fn skip_log_path() -> Option<PathBuf> {
     // A test binary sits at `<target>/<profile>/deps/<name>`.
     let exe = std::env::current_exe().ok()?;
     Some(exe.ancestors().nth(3)?.join("bridgevla-skips.txt"))
+}
+
+/// Whether the comma list `require` (a `BRIDGEVLA_REQUIRE` value) names `category`, or is `all`.
+pub fn is_required(require: &str, category: &str) -> bool {
+    require
+        .split(',')
+        .map(str::trim)
+        .any(|c| c.eq_ignore_ascii_case(category) || c.eq_ignore_ascii_case("all"))
 }
 
 /// The running test binary's name without cargo's hash (`gemm` for `deps/gemm-3373d69597dfe2f5`).
@@ -52,16 +72,9 @@ fn binary_name() -> String {
     }
 }
 
-/// Reports that `test` did not run `what` for `reason`: one `SKIP {what}: {reason} ({binary}:
-/// {test})` line on stderr and in the skip log. A log that cannot be written is reported on stderr,
-/// not a failure.
-pub fn report_skip(test: &str, what: &str, reason: &str) {
-    let line = format!("SKIP {what}: {reason} ({}: {test})\n", binary_name());
-    // One write of the whole line, past the harness's capture.
-    let _ = std::io::stderr().write_all(line.as_bytes());
-    let Some(path) = skip_log_path() else {
-        return;
-    };
+/// Appends one line to the skip log; a log that cannot be written is reported on stderr, not a
+/// failure.
+fn append_to_log(path: &Path, line: &str) {
     let written = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -69,6 +82,46 @@ pub fn report_skip(test: &str, what: &str, reason: &str) {
         .and_then(|mut f| f.write_all(line.as_bytes()));
     if let Err(e) = written {
         let _ = writeln!(std::io::stderr(), "skip log {}: {e}", path.display());
+    }
+}
+
+/// Records that `test` did not run the optional check of `category` for `reason` in `log`, with
+/// `require` the value of `BRIDGEVLA_REQUIRE`. Returns the failure message when `require` names the
+/// category.
+fn record_skip(
+    category: &str,
+    test: &str,
+    reason: &str,
+    require: &str,
+    log: Option<&Path>,
+) -> Result<(), String> {
+    let required = is_required(require, category);
+    let tag = if required { "FAIL" } else { "SKIP" };
+    let line = format!("{tag} {category}: {reason} ({}: {test})\n", binary_name());
+    // One write of the whole line, past the harness's capture.
+    let _ = std::io::stderr().write_all(line.as_bytes());
+    if let Some(log) = log {
+        append_to_log(log, &line);
+    }
+    if required {
+        return Err(format!(
+            "{test}: the `{category}` check could not run ({reason}), and {REQUIRE_ENV}={require:?} \
+             requires it; install what it needs (scripts/setup.sh) or remove `{category}` from \
+             {REQUIRE_ENV}"
+        ));
+    }
+    Ok(())
+}
+
+/// Reports that `test` did not run its optional check of `category` (see the module doc) for
+/// `reason`: one line on stderr and in the skip log.
+///
+/// # Panics
+/// When `BRIDGEVLA_REQUIRE` names `category`: the skip fails the calling test, with the reason.
+pub fn report_skip(category: &str, test: &str, reason: &str) {
+    let require = std::env::var(REQUIRE_ENV).unwrap_or_default();
+    if let Err(message) = record_skip(category, test, reason, &require, skip_log_path().as_deref()) {
+        panic!("{message}");
     }
 }
 
@@ -81,9 +134,44 @@ pub fn kernels_to_test(test: &str, wanted: &[CpuKernels]) -> Vec<CpuKernels> {
         .filter(|k| match k.missing_feature() {
             None => true,
             Some(missing) => {
-                report_skip(test, k.name(), &format!("CPU lacks {missing}"));
+                report_skip(k.name(), test, &format!("CPU lacks {missing}"));
                 false
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{is_required, record_skip};
+
+    #[test]
+    fn the_require_list_is_a_comma_list_of_categories_in_any_case() {
+        assert!(is_required("python,avx2", "python"));
+        assert!(is_required(" python , AVX512 ", "avx512"));
+        assert!(is_required("all", "cuda"));
+        assert!(!is_required("", "python"));
+        assert!(!is_required("avx512", "avx2"));
+        // A prefix is not a match.
+        assert!(!is_required("avx", "avx2"));
+    }
+
+    #[test]
+    fn a_required_category_fails_with_the_reason_and_others_are_only_logged() {
+        // This process's own file, not the run's skip log (these skips are made up).
+        let log = std::env::temp_dir().join(format!("bridgevla-skip-test-{}.txt", std::process::id()));
+        let _ = std::fs::remove_file(&log);
+        assert_eq!(record_skip("cuda", "t1", "no GPU", "python", Some(&log)), Ok(()));
+        let err = record_skip("python", "t2", "no openpi-client", "python,avx2", Some(&log)).unwrap_err();
+        assert!(
+            err.contains("t2") && err.contains("`python`") && err.contains("no openpi-client"),
+            "{err}"
+        );
+        let text = std::fs::read_to_string(&log).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines.len(), 2, "{lines:?}");
+        assert!(lines[0].starts_with("SKIP cuda: no GPU (") && lines[0].ends_with(": t1)"));
+        assert!(lines[1].starts_with("FAIL python: no openpi-client ("));
+        std::fs::remove_file(&log).unwrap();
+    }
 }

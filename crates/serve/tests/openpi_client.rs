@@ -1,11 +1,13 @@
 //! openpi's Python client (`openpi-client` from PyPI) drives the server unchanged. Runs with the interpreter
 //! in `BRIDGEVLA_PYTHON` (the set-up script makes a virtual environment with openpi-client and points this
-//! variable at it), else `python3`; where neither can import `openpi_client` the test says so and passes.
+//! variable at it), else `python3`; where neither can import `openpi_client` the test reports a `python` skip
+//! (`bridgevla_model::testing`), which `BRIDGEVLA_REQUIRE=python` turns into a failure.
 
 mod common;
 
 use std::process::Command;
 
+use bridgevla_model::testing::report_skip;
 use bridgevla_serve::{ServerConfig, spawn};
 use common::{EchoPolicy, K};
 
@@ -24,8 +26,10 @@ fn python() -> Option<String> {
 #[test]
 fn openpi_client_round_trip() {
     let Some(py) = python() else {
-        eprintln!(
-            "openpi-client is not installed for any Python here: skipping (scripts/setup.sh installs it)"
+        report_skip(
+            "python",
+            "openpi_client_round_trip",
+            "no Python here imports openpi_client (scripts/setup.sh installs it)",
         );
         return;
     };

@@ -1,11 +1,14 @@
 //! GPU checks, built only with `--features cuda` (the NCCL one with `--features nccl`) and run on a GPU
 //! machine: `cargo test --release -p bridgevla-train --features nccl --test cuda -- --nocapture`.
-//! Each test prints why and does nothing on a machine without the GPUs it needs.
+//! On a machine without the GPUs it needs, each test reports a `cuda` / `multi-gpu` skip
+//! (`bridgevla_model::testing`) and does nothing; `BRIDGEVLA_REQUIRE=cuda` makes that a failure.
+//! Without the feature, `cuda_build.rs` reports the whole file as a `cuda` skip.
 #![cfg(feature = "cuda")]
 
 use bridgevla_actions::ComponentSet;
 use bridgevla_model::layers::autocast;
 use bridgevla_model::policy::PolicyBundle;
+use bridgevla_model::testing::report_skip;
 use bridgevla_train::bench::synthetic_samples;
 use bridgevla_train::objective::DrawSettings;
 use bridgevla_train::optim::Grads;
@@ -73,7 +76,11 @@ fn cosine(a: &[Option<Vec<f32>>], b: &[Option<Vec<f32>>]) -> f64 {
 #[test]
 fn a_training_step_on_the_gpu_matches_the_cpu_in_f32_and_in_bf16_autocast() {
     if gpus() == 0 {
-        eprintln!("no GPU: skipped");
+        report_skip(
+            "cuda",
+            "a_training_step_on_the_gpu_matches_the_cpu",
+            "CUDA sees no GPU",
+        );
         return;
     }
     let gpu = Device::new_cuda(0).unwrap();
@@ -118,7 +125,11 @@ mod nccl {
     #[test]
     fn two_gpus_all_reduce_over_nccl() {
         if super::gpus() < 2 {
-            eprintln!("fewer than two GPUs: skipped");
+            bridgevla_model::testing::report_skip(
+                "multi-gpu",
+                "two_gpus_all_reduce_over_nccl",
+                &format!("CUDA sees {} GPU(s), the test needs two", super::gpus()),
+            );
             return;
         }
         let dir = tempfile::tempdir().unwrap();
