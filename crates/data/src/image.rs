@@ -47,6 +47,9 @@ impl RgbImage {
     }
 }
 
+/// The largest decoded JPEG accepted, in bytes (an 8K RGB frame is about 100 MB).
+const MAX_DECODED_BYTES: usize = 256 << 20;
+
 /// Encodes as an 8-bit RGB PNG (fast compression: these are training frames, not archives).
 pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>, String> {
     let mut out = Vec::new();
@@ -66,10 +69,19 @@ pub fn encode_png(img: &RgbImage) -> Result<Vec<u8>, String> {
 pub fn decode_png(bytes: &[u8]) -> Result<RgbImage, String> {
     let mut dec = png::Decoder::new(Cursor::new(bytes));
     dec.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
-    let mut reader = dec.read_info().map_err(|e| e.to_string())?;
+    let eof = |e: png::DecodingError| match e {
+        png::DecodingError::IoError(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
+            format!(
+                "PNG data ends early ({} bytes): the file is truncated",
+                bytes.len()
+            )
+        }
+        e => e.to_string(),
+    };
+    let mut reader = dec.read_info().map_err(eof)?;
     let size = reader.output_buffer_size().ok_or("PNG too large")?;
     let mut buf = vec![0; size];
-    let info = reader.next_frame(&mut buf).map_err(|e| e.to_string())?;
+    let info = reader.next_frame(&mut buf).map_err(eof)?;
     let (w, h) = (info.width as usize, info.height as usize);
     buf.truncate(info.buffer_size());
     let channels = match info.color_type {
@@ -99,7 +111,17 @@ pub fn decode_image(bytes: &[u8]) -> Result<RgbImage, String> {
         return Err("neither PNG nor JPEG".into());
     }
     let mut dec = jpeg_decoder::Decoder::new(bytes);
-    let pixels = dec.decode().map_err(|e| e.to_string())?;
+    // A damaged header can claim up to 65535×65535 pixels; refuse before allocating that.
+    dec.set_max_decoding_buffer_size(MAX_DECODED_BYTES);
+    let pixels = dec.decode().map_err(|e| match e {
+        jpeg_decoder::Error::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
+            format!(
+                "JPEG data ends early ({} bytes): the file is truncated",
+                bytes.len()
+            )
+        }
+        e => e.to_string(),
+    })?;
     let info = dec.info().ok_or("no JPEG header")?;
     let (w, h) = (info.width as usize, info.height as usize);
     let data = match info.pixel_format {

@@ -36,14 +36,19 @@ fn verr(path: &Path, what: &str, e: impl std::fmt::Display) -> DataError {
     }
 }
 
-/// Opens `path` for demuxing. When FFmpeg cannot, the error adds what the file's top-level mp4 boxes
-/// show (a box cut short, no `moov` index), since FFmpeg's own message ("Invalid data found") does not
-/// say that the file is truncated.
+/// An error opening `path` (`what`: open, codec), with what the file's top-level mp4 boxes show (a
+/// box cut short, no `moov` index) when FFmpeg's own message ("Invalid data found", "no video
+/// stream") does not say that the file is truncated.
+fn open_err(path: &Path, what: &str, e: impl std::fmt::Display) -> DataError {
+    match mp4_damage(path) {
+        Some(why) => verr(path, what, format!("{e} ({why})")),
+        None => verr(path, what, e),
+    }
+}
+
+/// Opens `path` for demuxing.
 fn open_input(path: &Path) -> Result<ff::format::context::Input> {
-    ff::format::input(&path).map_err(|e| match mp4_damage(path) {
-        Some(why) => verr(path, "open", format!("{e} ({why})")),
-        None => verr(path, "open", e),
-    })
+    ff::format::input(&path).map_err(|e| open_err(path, "open", e))
 }
 
 /// What is wrong with an mp4's top-level box layout (`size: u32 BE, type: 4 bytes`, `size` 1 for a
@@ -133,7 +138,7 @@ pub fn probe(path: &Path) -> Result<VideoInfo> {
     let stream = ictx
         .streams()
         .best(ff::media::Type::Video)
-        .ok_or_else(|| verr(path, "open", "no video stream"))?;
+        .ok_or_else(|| open_err(path, "open", "no video stream"))?;
     let index = stream.index();
     let rate = stream.avg_frame_rate();
     let fps = if rate.denominator() != 0 {
@@ -142,8 +147,8 @@ pub fn probe(path: &Path) -> Result<VideoInfo> {
         0.0
     };
     let params = ff::codec::context::Context::from_parameters(stream.parameters())
-        .map_err(|e| verr(path, "codec", e))?;
-    let dec = params.decoder().video().map_err(|e| verr(path, "codec", e))?;
+        .map_err(|e| open_err(path, "codec", e))?;
+    let dec = params.decoder().video().map_err(|e| open_err(path, "codec", e))?;
     let (width, height) = (dec.width(), dec.height());
     let listed = stream.frames();
     let mut frames = 0;
@@ -213,7 +218,7 @@ pub fn decode_at_times(path: &Path, times: &[f64]) -> Result<Vec<RgbImage>> {
     let stream = ictx
         .streams()
         .best(ff::media::Type::Video)
-        .ok_or_else(|| verr(path, "open", "no video stream"))?;
+        .ok_or_else(|| open_err(path, "open", "no video stream"))?;
     let index = stream.index();
     let listed = stream.frames();
     let tb = stream.time_base();
@@ -225,8 +230,8 @@ pub fn decode_at_times(path: &Path, times: &[f64]) -> Result<Vec<RgbImage>> {
         1.0 / 30.0
     };
     let ctx = ff::codec::context::Context::from_parameters(stream.parameters())
-        .map_err(|e| verr(path, "codec", e))?;
-    let mut dec = ctx.decoder().video().map_err(|e| verr(path, "codec", e))?;
+        .map_err(|e| open_err(path, "codec", e))?;
+    let mut dec = ctx.decoder().video().map_err(|e| open_err(path, "codec", e))?;
     let first = times[order[0]];
     // Seek only when the first wanted frame is well into the file: seeking lands on the keyframe
     // at or before the target, and sequential decoding continues from there.

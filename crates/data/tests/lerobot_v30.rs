@@ -327,3 +327,299 @@ fn a_mapping_naming_a_missing_camera_is_refused_at_open() {
         "{err}"
     );
 }
+
+/// Rewrites the data file with `column`'s PNG bytes at file row `row` replaced by `damage(bytes)`.
+fn damage_image(path: &Path, column: &str, row: usize, damage: impl Fn(&[u8]) -> Vec<u8>) {
+    use arrow_array::{BinaryArray, StructArray};
+    let file = std::fs::File::open(path).unwrap();
+    let batches: Vec<RecordBatch> = ParquetRecordBatchReaderBuilder::try_new(file)
+        .unwrap()
+        .build()
+        .unwrap()
+        .map(|b| b.unwrap())
+        .collect();
+    let schema = batches[0].schema();
+    let i = schema.index_of(column).unwrap();
+    let mut out = Vec::new();
+    let mut row0 = 0;
+    for b in batches {
+        let mut cols: Vec<ArrayRef> = b.columns().to_vec();
+        let s = cols[i].as_any().downcast_ref::<StructArray>().unwrap();
+        let bytes = s.column_by_name("bytes").unwrap();
+        let bytes = bytes.as_any().downcast_ref::<BinaryArray>().unwrap();
+        let rows: Vec<Vec<u8>> = (0..bytes.len())
+            .map(|r| {
+                let v = bytes.value(r);
+                if row0 + r == row { damage(v) } else { v.to_vec() }
+            })
+            .collect();
+        let mut children: Vec<ArrayRef> = s.columns().to_vec();
+        let k = s.column_names().iter().position(|n| *n == "bytes").unwrap();
+        children[k] = Arc::new(BinaryArray::from_iter_values(rows));
+        cols[i] = Arc::new(StructArray::new(s.fields().clone(), children, s.nulls().cloned()));
+        row0 += b.num_rows();
+        out.push(RecordBatch::try_new(schema.clone(), cols).unwrap());
+    }
+    let mut w = ArrowWriter::try_new(std::fs::File::create(path).unwrap(), schema, None).unwrap();
+    for b in &out {
+        w.write(b).unwrap();
+    }
+    w.close().unwrap();
+}
+
+/// The first 60 % of some bytes: a PNG cut mid-stream.
+fn cut60(b: &[u8]) -> Vec<u8> {
+    b[..b.len() * 6 / 10].to_vec()
+}
+
+#[test]
+fn a_corrupt_png_in_the_image_column_names_file_field_and_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let eps = [episode(0, 6, true), episode(1, 7, true)];
+    write(dir.path(), &eps, 100.0);
+    // Episode 1's frame 2 is file row 6 + 2.
+    damage_image(&data_file(dir.path()), "observation.images.head", 8, cut60);
+    let ds = LeRobotDataset::open(dir.path()).unwrap();
+    let err = ds.read_frames(1, View::Head, &[1, 2], None).unwrap_err();
+    assert!(
+        matches!(&err, DataError::Image { field, frame: 2, message, .. }
+            if field == "observation.images.head" && message.contains("truncated")),
+        "{err}"
+    );
+    assert!(err.to_string().contains("file-000.parquet"), "{err}");
+    let ep = ds.read_episode(1, true).unwrap();
+    let err = ep.cameras.head.as_ref().unwrap().frame(2).unwrap_err();
+    assert!(matches!(&err, DataError::Image { frame: 2, .. }), "{err}");
+    // Every other frame and view is intact.
+    let want = eps[1].cameras.head.as_ref().unwrap();
+    assert_eq!(
+        ds.read_frames(1, View::Head, &[1, 3], None).unwrap().unwrap(),
+        vec![want.frame(1).unwrap(), want.frame(3).unwrap()]
+    );
+    assert_eq!(
+        ds.read_frames(1, View::LeftWrist, &[2], None).unwrap().unwrap()[0],
+        eps[1].cameras.left_wrist.as_ref().unwrap().frame(2).unwrap()
+    );
+}
+
+/// Rewrites `meta/info.json` through `edit`.
+fn edit_info(dir: &Path, edit: impl FnOnce(&mut serde_json::Value)) {
+    let path = dir.join("meta/info.json");
+    let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    edit(&mut v);
+    std::fs::write(&path, serde_json::to_string_pretty(&v).unwrap()).unwrap();
+}
+
+#[test]
+fn a_malformed_info_json_names_the_file_and_the_key() {
+    type Edit = fn(&mut serde_json::Value);
+    let cases: [(&str, Edit); 4] = [
+        ("fps", |v| v["fps"] = "fast".into()),
+        ("total_frames", |v| v["total_frames"] = (-3).into()),
+        ("data_path", |v| {
+            v.as_object_mut().unwrap().remove("data_path");
+        }),
+        ("features.observation.images.head.dtype", |v| {
+            v["features"]["observation.images.head"]["dtype"] = 3.into()
+        }),
+    ];
+    for (key, edit) in cases {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), &[episode(0, 4, true)], 100.0);
+        edit_info(dir.path(), edit);
+        let err = LeRobotDataset::open(dir.path()).err().unwrap().to_string();
+        assert!(err.contains("info.json") && err.contains(key), "{key}: {err}");
+    }
+    // Cut short: invalid JSON, with the file named.
+    let dir = tempfile::tempdir().unwrap();
+    write(dir.path(), &[episode(0, 4, false)], 100.0);
+    let path = dir.path().join("meta/info.json");
+    let text = std::fs::read(&path).unwrap();
+    std::fs::write(&path, cut60(&text)).unwrap();
+    let err = LeRobotDataset::open(dir.path()).err().unwrap();
+    assert!(matches!(&err, DataError::Json { .. }), "{err}");
+    assert!(err.to_string().contains("info.json"), "{err}");
+}
+
+fn episodes_file(dir: &Path) -> std::path::PathBuf {
+    dir.join("meta/episodes/chunk-000/file-000.parquet")
+}
+
+#[test]
+fn a_malformed_episodes_parquet_names_the_file() {
+    let dir = tempfile::tempdir().unwrap();
+    write(dir.path(), &[episode(0, 5, false), episode(1, 6, false)], 100.0);
+    let path = episodes_file(dir.path());
+    let whole = std::fs::read(&path).unwrap();
+    std::fs::write(&path, cut60(&whole)).unwrap();
+    let err = LeRobotDataset::open(dir.path()).err().unwrap();
+    assert!(matches!(&err, DataError::Parquet { .. }), "{err}");
+    assert!(
+        err.to_string()
+            .contains("meta/episodes/chunk-000/file-000.parquet"),
+        "{err}"
+    );
+
+    // A negative length (a row count) is refused by field and row, not wrapped to a huge one.
+    std::fs::write(&path, &whole).unwrap();
+    let file = std::fs::File::open(&path).unwrap();
+    let batches: Vec<RecordBatch> = ParquetRecordBatchReaderBuilder::try_new(file)
+        .unwrap()
+        .build()
+        .unwrap()
+        .map(|b| b.unwrap())
+        .collect();
+    let schema = batches[0].schema();
+    let i = schema.index_of("length").unwrap();
+    let mut w = ArrowWriter::try_new(std::fs::File::create(&path).unwrap(), schema.clone(), None).unwrap();
+    for b in batches {
+        let mut cols: Vec<ArrayRef> = b.columns().to_vec();
+        cols[i] = Arc::new(arrow_array::Int64Array::from(vec![5, -6]));
+        w.write(&RecordBatch::try_new(schema.clone(), cols).unwrap())
+            .unwrap();
+    }
+    w.close().unwrap();
+    let err = LeRobotDataset::open(dir.path()).err().unwrap().to_string();
+    assert!(
+        err.contains("file-000.parquet") && err.contains("length (row 1)") && err.contains("-6"),
+        "{err}"
+    );
+}
+
+/// Poses and every decoded frame of two episodes are the same.
+fn assert_same_episode(got: &Episode, want: &Episode, what: &str) {
+    assert_eq!(got.len(), want.len(), "{what}");
+    for (g, w) in got.left_wrist.iter().zip(&want.left_wrist) {
+        assert!(
+            (0..7).all(|k| (g[k] - w[k]).abs() < 1e-6),
+            "{what}: {g:?} vs {w:?}"
+        );
+    }
+    assert_eq!(got.gripper, want.gripper, "{what}");
+    for v in [View::Head, View::LeftWrist] {
+        let (g, w) = (got.cameras.get(v).unwrap(), want.cameras.get(v).unwrap());
+        for f in 0..want.len() {
+            assert_eq!(g.frame(f).unwrap(), w.frame(f).unwrap(), "{what} {v:?} frame {f}");
+        }
+    }
+}
+
+#[test]
+fn convert_skips_an_episode_with_a_corrupt_frame_and_keeps_the_others_unchanged() {
+    use bridgevla_data::convert::convert;
+    use bridgevla_data::egodex::EgoDexOptions;
+    use bridgevla_data::lerobot::ImageStorage;
+    use bridgevla_data::source::DatasetSource;
+    let dir = tempfile::tempdir().unwrap();
+    let eps: Vec<Episode> = (0..3).map(|s| episode(s, 5 + s, true)).collect();
+    write(dir.path(), &eps, 100.0);
+    // Episode 1's frame 3 (file row 5 + 3) cut short.
+    damage_image(&data_file(dir.path()), "observation.images.head", 8, cut60);
+    let src = DatasetSource::open(dir.path(), None, EgoDexOptions::default()).unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let out = out.path().join("converted");
+    let bar = indicatif::ProgressBar::hidden();
+    let report = convert(&src, dir.path(), &out, ImageStorage::Png, &bar).unwrap();
+    assert_eq!(report.skipped.len(), 1);
+    let s = &report.skipped[0];
+    assert_eq!(s.episode, 1);
+    assert!(
+        matches!(&s.error, DataError::Image { frame: 3, field, .. } if field == "observation.images.head"),
+        "{}",
+        s.error
+    );
+    assert!(s.error.to_string().contains("file-000.parquet"), "{}", s.error);
+    assert_eq!(report.written.episodes, 2);
+    let ds = LeRobotDataset::open(&out).unwrap();
+    assert_eq!(ds.len(), 2);
+    assert_same_episode(&ds.read_episode(0, true).unwrap(), &eps[0], "episode 0");
+    assert_same_episode(&ds.read_episode(1, true).unwrap(), &eps[2], "episode 2 (now 1)");
+}
+
+#[test]
+fn stats_skip_a_bad_episode_and_equal_the_stats_of_the_good_ones() {
+    use bridgevla_data::recipe::DataEntry;
+    use bridgevla_data::stats::pooled_stats;
+    let entry = |path: &Path| DataEntry {
+        path: path.into(),
+        weight: 1.0,
+        supervise: None,
+        wrist_views: None,
+        mapping: None,
+        source_kind: None,
+        hand_closure: false,
+    };
+    let eps: Vec<Episode> = (0..3).map(|s| episode(s, 8 + s, false)).collect();
+    let dir = tempfile::tempdir().unwrap();
+    write(dir.path(), &eps, 100.0);
+    // Episode 1's frame 4 (file row 8 + 4) becomes NaN.
+    poison(&data_file(dir.path()), "observation.pose.head_camera", 12);
+    let good = tempfile::tempdir().unwrap();
+    write(good.path(), &[eps[0].clone(), eps[2].clone()], 100.0);
+    let bar = indicatif::ProgressBar::hidden();
+    let (bad_entry, good_entry) = (entry(dir.path()), entry(good.path()));
+    let r = pooled_stats(&[&bad_entry], 15.0, 4, &bar).unwrap();
+    let want = pooled_stats(&[&good_entry], 15.0, 4, &bar).unwrap();
+    assert_eq!(r.skipped.len(), 1);
+    assert_eq!(r.skipped[0].episode, 1);
+    assert!(
+        matches!(&r.skipped[0].error, DataError::NonFinite { frame: 4, field, .. } if field == "observation.pose.head_camera"),
+        "{}",
+        r.skipped[0].error
+    );
+    assert!(r.skipped[0].error.to_string().contains("file-000.parquet"));
+    assert!(want.skipped.is_empty());
+    assert_eq!(r.samples, want.samples);
+    assert_eq!(r.stats, want.stats);
+}
+
+#[test]
+fn convert_skips_an_episode_whose_video_is_cut_short_and_keeps_the_others() {
+    use bridgevla_data::convert::convert;
+    use bridgevla_data::egodex::EgoDexOptions;
+    use bridgevla_data::lerobot::ImageStorage;
+    use bridgevla_data::source::DatasetSource;
+    let dir = tempfile::tempdir().unwrap();
+    let eps: Vec<Episode> = (0..3).map(|s| episode(s, 6 + s, true)).collect();
+    let mut meta = DatasetMeta::new(SourceKind::Robot, 15.0);
+    meta.image_storage = ImageStorage::Video;
+    let mut w = LeRobotWriter::create(dir.path(), &meta).unwrap();
+    for e in &eps {
+        w.write_episode(e).unwrap();
+    }
+    w.finish().unwrap();
+    // One mp4 per episode and view: episode 1's head view loses its last 40 %.
+    let mp4 = dir
+        .path()
+        .join("videos/observation.images.head/chunk-000/file-001.mp4");
+    let bytes = std::fs::read(&mp4).unwrap();
+    std::fs::write(&mp4, cut60(&bytes)).unwrap();
+    let src = DatasetSource::open(dir.path(), None, EgoDexOptions::default()).unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let out = out.path().join("converted");
+    let bar = indicatif::ProgressBar::hidden();
+    let report = convert(&src, dir.path(), &out, ImageStorage::Png, &bar).unwrap();
+    assert_eq!(report.skipped.len(), 1);
+    assert_eq!(report.skipped[0].episode, 1);
+    let err = report.skipped[0].error.to_string();
+    assert!(err.contains("file-001.mp4") && err.contains("truncated"), "{err}");
+    let ds = LeRobotDataset::open(&out).unwrap();
+    assert_eq!(ds.len(), 2);
+    for (got, want) in [(0, &eps[0]), (1, &eps[2])] {
+        let got = ds.read_episode(got, true).unwrap();
+        assert_eq!(got.len(), want.len());
+        assert_eq!(got.gripper, want.gripper);
+        assert!((got.left_wrist[3][0] - want.left_wrist[3][0]).abs() < 1e-6);
+        // Every frame of the kept episodes decodes.
+        assert_eq!(
+            got.cameras
+                .head
+                .as_ref()
+                .unwrap()
+                .frames(&(0..want.len()).collect::<Vec<_>>())
+                .unwrap()
+                .len(),
+            want.len()
+        );
+    }
+}

@@ -78,39 +78,25 @@ fn append_to_log(path: &Path, line: &str) {
     let written = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
-        .open(&path)
+        .open(path)
         .and_then(|mut f| f.write_all(line.as_bytes()));
     if let Err(e) = written {
         let _ = writeln!(std::io::stderr(), "skip log {}: {e}", path.display());
     }
 }
 
-/// Records that `test` did not run the optional check of `category` for `reason` in `log`, with
-/// `require` the value of `BRIDGEVLA_REQUIRE`. Returns the failure message when `require` names the
-/// category.
-fn record_skip(
-    category: &str,
-    test: &str,
-    reason: &str,
-    require: &str,
-    log: Option<&Path>,
-) -> Result<(), String> {
-    let required = is_required(require, category);
+/// The log line of a skip (`FAIL` instead of `SKIP` when it is required).
+fn skip_line(category: &str, test: &str, reason: &str, required: bool) -> String {
     let tag = if required { "FAIL" } else { "SKIP" };
-    let line = format!("{tag} {category}: {reason} ({}: {test})\n", binary_name());
-    // One write of the whole line, past the harness's capture.
-    let _ = std::io::stderr().write_all(line.as_bytes());
-    if let Some(log) = log {
-        append_to_log(log, &line);
-    }
-    if required {
-        return Err(format!(
-            "{test}: the `{category}` check could not run ({reason}), and {REQUIRE_ENV}={require:?} \
-             requires it; install what it needs (scripts/setup.sh) or remove `{category}` from \
-             {REQUIRE_ENV}"
-        ));
-    }
-    Ok(())
+    format!("{tag} {category}: {reason} ({}: {test})\n", binary_name())
+}
+
+/// Why a required check that could not run fails its test.
+fn required_message(category: &str, test: &str, reason: &str, require: &str) -> String {
+    format!(
+        "{test}: the `{category}` check could not run ({reason}), and {REQUIRE_ENV}={require:?} \
+         requires it; install what it needs (scripts/setup.sh) or remove `{category}` from {REQUIRE_ENV}"
+    )
 }
 
 /// Reports that `test` did not run its optional check of `category` (see the module doc) for
@@ -120,8 +106,15 @@ fn record_skip(
 /// When `BRIDGEVLA_REQUIRE` names `category`: the skip fails the calling test, with the reason.
 pub fn report_skip(category: &str, test: &str, reason: &str) {
     let require = std::env::var(REQUIRE_ENV).unwrap_or_default();
-    if let Err(message) = record_skip(category, test, reason, &require, skip_log_path().as_deref()) {
-        panic!("{message}");
+    let required = is_required(&require, category);
+    let line = skip_line(category, test, reason, required);
+    // One write of the whole line, past the harness's capture.
+    let _ = std::io::stderr().write_all(line.as_bytes());
+    if let Some(log) = skip_log_path() {
+        append_to_log(&log, &line);
+    }
+    if required {
+        panic!("{}", required_message(category, test, reason, &require));
     }
 }
 
@@ -143,7 +136,7 @@ pub fn kernels_to_test(test: &str, wanted: &[CpuKernels]) -> Vec<CpuKernels> {
 
 #[cfg(test)]
 mod tests {
-    use super::{is_required, record_skip};
+    use super::{append_to_log, is_required, required_message, skip_line};
 
     #[test]
     fn the_require_list_is_a_comma_list_of_categories_in_any_case() {
@@ -157,21 +150,22 @@ mod tests {
     }
 
     #[test]
-    fn a_required_category_fails_with_the_reason_and_others_are_only_logged() {
+    fn a_required_skip_is_logged_as_a_failure_with_its_reason() {
         // This process's own file, not the run's skip log (these skips are made up).
         let log = std::env::temp_dir().join(format!("bridgevla-skip-test-{}.txt", std::process::id()));
         let _ = std::fs::remove_file(&log);
-        assert_eq!(record_skip("cuda", "t1", "no GPU", "python", Some(&log)), Ok(()));
-        let err = record_skip("python", "t2", "no openpi-client", "python,avx2", Some(&log)).unwrap_err();
-        assert!(
-            err.contains("t2") && err.contains("`python`") && err.contains("no openpi-client"),
-            "{err}"
-        );
+        append_to_log(&log, &skip_line("cuda", "t1", "no GPU", false));
+        append_to_log(&log, &skip_line("python", "t2", "no openpi-client", true));
         let text = std::fs::read_to_string(&log).unwrap();
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(lines.len(), 2, "{lines:?}");
         assert!(lines[0].starts_with("SKIP cuda: no GPU (") && lines[0].ends_with(": t1)"));
         assert!(lines[1].starts_with("FAIL python: no openpi-client ("));
         std::fs::remove_file(&log).unwrap();
+        let msg = required_message("python", "t2", "no openpi-client", "python,avx2");
+        assert!(
+            msg.contains("t2") && msg.contains("`python`") && msg.contains("no openpi-client"),
+            "{msg}"
+        );
     }
 }

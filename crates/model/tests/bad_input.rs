@@ -1,10 +1,13 @@
 //! Bad inputs give typed errors that name what is wrong: a missing weight, a wrong shape, an
-//! unknown `model_type`, an unreadable image, an unused weight, a missing tokenizer.
+//! unknown `model_type`, an unreadable image, an unused weight, a missing tokenizer, and files cut
+//! short or overwritten (`model.safetensors`, `config.json`, the shard index) in a Hugging Face folder
+//! and in a policy checkpoint.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use bridgevla_model::ModelError;
+use bridgevla_model::policy::PolicyBundle;
 use bridgevla_model::qwen2_5_vl::loader::{load_folder, load_model};
 use bridgevla_model::qwen2_5_vl::processor::load_rgb;
 use candle_core::{DType, Device, Tensor};
@@ -149,4 +152,101 @@ fn folder_without_weights_says_so() {
     std::fs::remove_file(dir.join("model.safetensors")).unwrap();
     let err = load_model(&dir, &Device::Cpu, DType::F32).unwrap_err();
     assert!(matches!(&err, ModelError::NoWeights { .. }), "{err}");
+}
+
+/// Keeps the first `frac` of a file's bytes.
+fn cut(path: &Path, frac: f64) {
+    let bytes = std::fs::read(path).unwrap();
+    std::fs::write(path, &bytes[..(bytes.len() as f64 * frac) as usize]).unwrap();
+}
+
+#[test]
+fn truncated_weights_name_the_file() {
+    let dir = scratch("cut-weights");
+    cut(&dir.join("model.safetensors"), 0.6);
+    let err = load_model(&dir, &Device::Cpu, DType::F32)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("model.safetensors"), "{err}");
+}
+
+#[test]
+fn a_weights_header_overwritten_with_garbage_names_the_file() {
+    let dir = scratch("bad-header");
+    let path = dir.join("model.safetensors");
+    let mut bytes = std::fs::read(&path).unwrap();
+    // The first 8 bytes give the JSON header's length; then the header itself is no JSON.
+    bytes[..8].copy_from_slice(&u64::MAX.to_le_bytes());
+    std::fs::write(&path, &bytes).unwrap();
+    let err = load_model(&dir, &Device::Cpu, DType::F32)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("model.safetensors"), "{err}");
+    bytes[..8].copy_from_slice(&16u64.to_le_bytes());
+    bytes[8..24].copy_from_slice(b"{not json at all");
+    std::fs::write(&path, &bytes).unwrap();
+    let err = load_model(&dir, &Device::Cpu, DType::F32)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("model.safetensors"), "{err}");
+}
+
+#[test]
+fn a_truncated_or_non_json_config_names_the_file() {
+    let dir = scratch("cut-config");
+    let path = dir.join("config.json");
+    cut(&path, 0.5);
+    for err in [
+        load_folder(&dir, &Device::Cpu).unwrap_err(),
+        load_model(&dir, &Device::Cpu, DType::F32).unwrap_err(),
+    ] {
+        assert!(
+            matches!(&err, ModelError::Json { path: p, .. } if p == &path),
+            "{err}"
+        );
+        assert!(err.to_string().contains("config.json"), "{err}");
+    }
+    std::fs::write(&path, [0xff, 0xfe, 0x00, 0x7b]).unwrap();
+    let err = load_folder(&dir, &Device::Cpu).unwrap_err().to_string();
+    assert!(err.contains("config.json"), "{err}");
+}
+
+#[test]
+fn a_broken_shard_index_names_the_index() {
+    let dir = scratch("index");
+    std::fs::write(dir.join("model.safetensors.index.json"), b"{\"weight_map\": {").unwrap();
+    let err = load_model(&dir, &Device::Cpu, DType::F32)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("model.safetensors.index.json"), "{err}");
+}
+
+/// A saved `tiny` policy checkpoint in a fresh scratch folder.
+fn policy_checkpoint(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("bridgevla-model-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let bundle = PolicyBundle::init_seeded("tiny", None, 1, &Device::Cpu).unwrap();
+    bundle.save(&dir, None).unwrap();
+    PolicyBundle::load(&dir, &Device::Cpu).expect("the checkpoint loads before it is damaged");
+    dir
+}
+
+#[test]
+fn a_damaged_policy_checkpoint_names_the_file() {
+    let dir = policy_checkpoint("cut-policy");
+    cut(&dir.join("model.safetensors"), 0.6);
+    let err = PolicyBundle::load(&dir, &Device::Cpu).err().unwrap().to_string();
+    assert!(err.contains("model.safetensors"), "{err}");
+    let err = bridgevla_model::policy::inference_policy(&dir, &Device::Cpu)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("model.safetensors"), "{err}");
+    for file in ["policy.json", "config.json"] {
+        let dir = policy_checkpoint(&format!("cut-{file}"));
+        cut(&dir.join(file), 0.5);
+        let err = PolicyBundle::load(&dir, &Device::Cpu).err().unwrap().to_string();
+        assert!(err.contains(file), "{file}: {err}");
+    }
 }

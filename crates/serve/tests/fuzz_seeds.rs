@@ -82,14 +82,20 @@ fn replay(path: &Path) -> bool {
 fn every_fuzz_seed_decodes_or_is_refused_without_a_panic() {
     let seeds = files_in(&fuzz_dir("seeds"));
     assert!(seeds.len() >= 3, "fuzz seeds missing: {seeds:?}");
-    let valid: Vec<&PathBuf> = seeds.iter().filter(|p| replay(p)).collect();
-    // The seeds are valid requests the fuzzer mutates from: all of them must validate, or the corpus
-    // has gone stale against the protocol.
-    assert_eq!(
-        valid.len(),
-        seeds.len(),
-        "seeds that no longer validate: {seeds:?} vs {valid:?}"
-    );
+    for path in &seeds {
+        let valid = replay(path);
+        // The plain seeds are valid requests the fuzzer mutates from: one that no longer validates
+        // means the corpus has gone stale against the protocol. `regression-*` seeds are inputs that
+        // once crashed the target; refusing them is fine.
+        let regression = path
+            .file_name()
+            .is_some_and(|n| n.to_string_lossy().starts_with("regression-"));
+        assert!(
+            valid || regression,
+            "{}: a plain seed no longer validates",
+            path.display()
+        );
+    }
 }
 
 #[test]

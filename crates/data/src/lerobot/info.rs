@@ -93,14 +93,18 @@ pub struct InfoJson {
 }
 
 impl InfoJson {
-    /// Reads and parses `root/meta/info.json`.
+    /// Reads and parses `root/meta/info.json`; a missing key or a value of the wrong type is an
+    /// error naming the key.
     pub fn read(root: &Path) -> Result<Self> {
         let path = root.join("meta").join("info.json");
         let text = std::fs::read_to_string(&path).map_err(|e| DataError::io(&path, e))?;
-        serde_json::from_str(&text).map_err(|e| DataError::Json {
-            path,
-            message: e.to_string(),
-        })
+        let json = |message: String| DataError::Json {
+            path: path.clone(),
+            message,
+        };
+        let value: Value = serde_json::from_str(&text).map_err(|e| json(e.to_string()))?;
+        check_keys(&value, &path)?;
+        serde_json::from_value(value).map_err(|e| json(e.to_string()))
     }
 
     /// Writes `root/meta/info.json` (pretty, as LeRobot does).
@@ -124,6 +128,64 @@ impl InfoJson {
             )),
         }
     }
+}
+
+/// Checks the keys [`InfoJson`] reads before serde does: with `#[serde(flatten)]` serde's own type
+/// errors name neither the key nor the line.
+fn check_keys(value: &Value, path: &Path) -> Result<()> {
+    let obj = value.as_object().ok_or_else(|| DataError::Json {
+        path: path.into(),
+        message: "expected a JSON object at the top level".into(),
+    })?;
+    let count = |v: &Value| v.is_u64();
+    let text = |v: &Value| v.is_string();
+    let text_or_null = |v: &Value| v.is_string() || v.is_null();
+    let fps = |v: &Value| v.as_f64().is_some_and(|f| f.is_finite() && f > 0.0);
+    type Check = fn(&Value) -> bool;
+    let keys: [(&str, bool, Check, &str); 10] = [
+        ("codebase_version", true, text, "a string"),
+        ("total_episodes", true, count, "a non-negative integer"),
+        ("total_frames", true, count, "a non-negative integer"),
+        ("total_tasks", false, count, "a non-negative integer"),
+        ("chunks_size", false, count, "a non-negative integer"),
+        ("fps", true, fps, "a positive number"),
+        ("data_path", true, text, "a string"),
+        ("video_path", false, text_or_null, "a string or null"),
+        ("robot_type", false, text_or_null, "a string or null"),
+        ("features", true, Value::is_object, "an object"),
+    ];
+    let bad = |field: String, expected: &str, got: &Value| {
+        let mut got = got.to_string();
+        if got.len() > 40 {
+            got = format!("{}…", &got[..got.floor_char_boundary(40)]);
+        }
+        DataError::BadShape {
+            path: path.into(),
+            field,
+            expected: expected.into(),
+            got,
+        }
+    };
+    for (key, required, ok, expected) in keys {
+        match obj.get(key) {
+            None if required => {
+                return Err(DataError::MissingField {
+                    path: path.into(),
+                    field: key.into(),
+                });
+            }
+            Some(v) if !ok(v) => return Err(bad(key.into(), expected, v)),
+            _ => {}
+        }
+    }
+    for (name, f) in obj["features"].as_object().into_iter().flatten() {
+        match f.get("dtype") {
+            Some(d) if d.is_string() => {}
+            Some(d) => return Err(bad(format!("features.{name}.dtype"), "a string", d)),
+            None => return Err(bad(format!("features.{name}"), "an object with a `dtype`", f)),
+        }
+    }
+    Ok(())
 }
 
 /// Fills a Python `str.format` template holding `{name}` and `{name:0Nd}` fields.

@@ -209,6 +209,23 @@ impl LeRobotDataset {
                 let chunk = int_column(&b, "data/chunk_index", path)?;
                 let file = int_column(&b, "data/file_index", path)?;
                 let from = int_column(&b, "dataset_from_index", path)?;
+                // Used as row counts and offsets: a negative one would wrap to a huge `usize`.
+                for (name, col) in [
+                    ("episode_index", &index),
+                    ("length", &length),
+                    ("data/chunk_index", &chunk),
+                    ("data/file_index", &file),
+                    ("dataset_from_index", &from),
+                ] {
+                    if let Some(r) = col.iter().position(|&v| v < 0) {
+                        return Err(DataError::BadShape {
+                            path: path.clone(),
+                            field: format!("{name} (row {r})"),
+                            expected: "a non-negative integer".into(),
+                            got: col[r].to_string(),
+                        });
+                    }
+                }
                 let task_names: Vec<String> = match b.column_by_name("tasks") {
                     Some(col) => match col.as_list_opt::<i32>() {
                         Some(l) => (0..l.len())

@@ -422,11 +422,15 @@ impl LeRobotWriter {
                 let mut bytes = BinaryBuilder::new();
                 let mut paths = StringBuilder::new();
                 for i in range.clone() {
+                    // Decoded even when it is stored as-is: a damaged PNG is reported here, naming
+                    // its source file and frame, instead of being copied into the new dataset.
+                    let img = src.frame(i)?;
                     let encoded = match src {
                         // Already PNG: store as-is, no re-encode.
-                        FrameSource::Png { frames, .. } => frames[i].clone(),
+                        FrameSource::Png { frames, .. } if (img.height, img.width) == (*h, *w) => {
+                            frames[i].clone()
+                        }
                         _ => {
-                            let img = src.frame(i)?;
                             if (img.height, img.width) != (*h, *w) {
                                 return Err(DataError::Image {
                                     path: PathBuf::from(format!("episode {episode_index}")),
