@@ -36,21 +36,23 @@ export BRIDGEVLA_REQUIRE
 echo "test: checks that must not be skipped (BRIDGEVLA_REQUIRE): ${BRIDGEVLA_REQUIRE:-none}"
 
 status=0
-cargo test --workspace --locked "$@" || status=$?
+# --no-fail-fast: every test binary runs, so the summary below covers the whole suite even when one fails.
+cargo test --workspace --locked --no-fail-fast "$@" || status=$?
 echo
 log=$BRIDGEVLA_SKIP_LOG
-if [ -s "$log" ]; then
-  echo "Optional checks the tests skipped on this machine ($(grep -c '^SKIP' "$log" || true) in all), by reason:"
+skips=$(grep -c '^SKIP' "$log" || true)
+if [ "$skips" -gt 0 ]; then
+  echo "Optional checks the tests skipped on this machine ($skips in all), by reason:"
   # `SKIP cat: reason (binary: test)` -> `cat: reason`, counted.
-  grep '^SKIP' "$log" | sed -E 's/^SKIP //; s/ \([^()]*\)$//' | sort | uniq -c | sed 's/^/  /' || true
+  grep '^SKIP' "$log" | sed -E 's/^SKIP //; s/ \([^()]*\)$//' | sort | uniq -c | sed 's/^/  /'
   echo "and by test:"
-  grep '^SKIP' "$log" | sed -E 's/^SKIP //' | sort | sed 's/^/  /' || true
-  if grep -q '^FAIL' "$log"; then
-    echo "Required checks that could not run (BRIDGEVLA_REQUIRE=$BRIDGEVLA_REQUIRE), each a failed test:"
-    grep '^FAIL' "$log" | sed -E 's/^FAIL //' | sort | sed 's/^/  /'
-  fi
+  grep '^SKIP' "$log" | sed -E 's/^SKIP //' | sort | sed 's/^/  /'
 else
   echo "Optional checks the tests skipped on this machine: none."
+fi
+if grep -q '^FAIL' "$log"; then
+  echo "Required checks that could not run (BRIDGEVLA_REQUIRE=$BRIDGEVLA_REQUIRE), each a failed test:"
+  grep '^FAIL' "$log" | sed -E 's/^FAIL //' | sort | sed 's/^/  /'
 fi
 rm -f "$log"
 exit "$status"
