@@ -11,7 +11,9 @@
 //! for any number of worker threads, and ranks draw disjoint ids. Nothing is loaded whole: a sample
 //! reads its episode's poses (cached) and only its own frames.
 //!
-//! Bad episodes are reported once (see [`Loader::skipped`]) and never drawn again; the draw moves on.
+//! Bad input is reported once per error (see [`Loader::skipped`]) and the draw moves on: an episode
+//! that does not load is never drawn again, a bad frame fails only the draws that need it. Either
+//! way the stream stays a function of the seed and the data alone.
 
 use std::collections::{HashMap, HashSet};
 use std::path::PathBuf;
@@ -117,7 +119,7 @@ pub struct Batch {
     pub samples: Vec<Sample>,
 }
 
-/// An episode the loader left out.
+/// An episode the loader left out (`error` names the file, and the frame where one frame was bad).
 #[derive(Debug, Clone)]
 pub struct SkippedEpisode {
     pub dataset: PathBuf,
@@ -241,13 +243,28 @@ impl Shared {
         Ok(c)
     }
 
+    /// Leaves episode `e` of dataset `d` out of every later draw, and reports it.
     fn mark_bad(&self, d: usize, e: usize, err: &DataError) {
         let fresh = self.bad.lock().map(|mut b| b.insert((d, e))).unwrap_or(false);
-        if fresh && let Ok(mut s) = self.skipped.lock() {
+        if fresh {
+            self.note_skip(d, e, err);
+        }
+    }
+
+    /// Reports a draw left out of episode `e` of dataset `d`, once per distinct error (a bad frame is
+    /// named once however often it is drawn).
+    fn note_skip(&self, d: usize, e: usize, err: &DataError) {
+        let dataset = &self.entries[d].entry.path;
+        let error = err.to_string();
+        if let Ok(mut s) = self.skipped.lock()
+            && !s
+                .iter()
+                .any(|k| k.episode == e && &k.dataset == dataset && k.error == error)
+        {
             s.push(SkippedEpisode {
-                dataset: self.entries[d].entry.path.clone(),
+                dataset: dataset.clone(),
                 episode: e,
-                error: err.to_string(),
+                error,
             });
         }
     }
@@ -291,10 +308,18 @@ impl Shared {
                 continue;
             }
             let step = (s - if e == 0 { 0 } else { cum[e - 1] }) as usize;
+            // An episode that does not load fails every draw of it, so leaving it out of later draws
+            // changes nothing. A bad frame fails only the draws that need it: those draw again and
+            // the rest of the episode stays, so which samples a run gets never depends on which
+            // worker hit the bad frame first.
+            if let Err(err) = self.episode(d, e) {
+                self.mark_bad(d, e, &err);
+                continue;
+            }
             match self.assemble(g, d, e, step) {
                 Ok(Some(sample)) => return Ok(sample),
                 Ok(None) => continue,
-                Err(err) => self.mark_bad(d, e, &err),
+                Err(err) => self.note_skip(d, e, &err),
             }
         }
         Err(DataError::Invalid {

@@ -1,5 +1,8 @@
 //! The training loader: determinism across worker counts, sharding by rank, mixture weights, views
-//! (letterbox, blank wrists for human data), chunks equal to the action library's, bad episodes.
+//! (letterbox, blank wrists for human data), chunks equal to the action library's, bad episodes, and a
+//! bad frame that costs only the draws needing it.
+
+mod common;
 
 use std::path::Path;
 
@@ -351,4 +354,87 @@ fn egodex_folder_streams_and_never_draws_a_fully_padded_frame() {
     }
     assert_eq!(seen, 200);
     assert!(l.skipped().is_empty());
+}
+
+/// What identifies a sample and everything it holds.
+type Drawn = (
+    u64,
+    usize,
+    usize,
+    usize,
+    bridgevla_actions::ActionChunk,
+    Vec<RgbImage>,
+);
+
+fn drawn(loader: &mut Loader, batches: usize) -> Vec<Drawn> {
+    let mut out = Vec::new();
+    for _ in 0..batches {
+        for s in loader.next_batch().unwrap().samples {
+            out.push((s.global_id, s.dataset, s.episode, s.step, s.chunk, s.images));
+        }
+    }
+    out
+}
+
+#[test]
+fn a_bad_frame_fails_only_the_draws_that_need_it_and_the_stream_stays_the_same() {
+    let clean = fixture();
+    let bad = fixture();
+    // Robot episode 1, frame 5 (file row 25 + 5) cut short; at 15 Hz step 5 shows frame 5.
+    let data = bad.robot.path.join("data/chunk-000/file-000.parquet");
+    common::damage_image(&data, "observation.images.head", 30, common::cut60);
+    let mut cfg = LoaderConfig::new(8, 3, 8);
+    cfg.seed = 11;
+    let want = drawn(
+        &mut Loader::new(std::slice::from_ref(&clean.robot), cfg.clone(), None, 0).unwrap(),
+        20,
+    );
+    let mut one = Loader::new(std::slice::from_ref(&bad.robot), cfg.clone(), None, 0).unwrap();
+    let got = drawn(&mut one, 20);
+    cfg.workers = 3;
+    let mut three = Loader::new(std::slice::from_ref(&bad.robot), cfg, None, 0).unwrap();
+    let by_three = drawn(&mut three, 20);
+    // Compared without printing every image on failure: the first sample that differs is named.
+    let first_diff = |a: &[Drawn], b: &[Drawn]| {
+        a.iter()
+            .zip(b)
+            .position(|(x, y)| x != y)
+            .map(|i| (a[i].0, a[i].2, a[i].3))
+    };
+    assert_eq!(
+        first_diff(&by_three, &got),
+        None,
+        "the stream depends on the worker count"
+    );
+    let needs_bad = |s: &Drawn| (s.2, s.3) == (1, 5);
+    let hits = want.iter().filter(|s| needs_bad(s)).count();
+    assert!(
+        hits > 0,
+        "seed 11 draws the bad frame in the clean run, so this test exercises it"
+    );
+    for (g, w) in got.iter().zip(&want) {
+        assert!(!needs_bad(g), "sample {} shows the bad frame", g.0);
+        if !needs_bad(w) {
+            assert!(
+                g == w,
+                "sample {} changed although it does not need the bad frame",
+                w.0
+            );
+        }
+    }
+    // The rest of episode 1 is still drawn.
+    assert!(got.iter().any(|s| s.2 == 1));
+    for l in [&one, &three] {
+        let skipped = l.skipped();
+        assert_eq!(skipped.len(), 1, "{skipped:?}");
+        let e = &skipped[0].error;
+        assert!(
+            skipped[0].episode == 1 && skipped[0].dataset == bad.robot.path,
+            "{skipped:?}"
+        );
+        assert!(
+            e.contains("file-000.parquet") && e.contains("observation.images.head") && e.contains("frame 5"),
+            "{e}"
+        );
+    }
 }
