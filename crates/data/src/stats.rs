@@ -1,6 +1,7 @@
 //! Pooled normalization statistics (SPEC §3): every valid step i of every sample frame t of every
 //! dataset of the given entries (a stage chain), weighted by frame count, through the action
-//! library's mergeable [`StatsAccumulator`]. An episode that fails to read is skipped and reported.
+//! library's mergeable [`StatsAccumulator`]. An episode that fails to read is skipped and reported;
+//! when every one fails, that is an error.
 
 use std::path::PathBuf;
 
@@ -104,6 +105,21 @@ pub fn pooled_stats(
         }
     }
     progress.finish_and_clear();
+    // Statistics of nothing would normalize every later run wrongly; say why instead.
+    let total: usize = sources.iter().map(|(_, s)| s.len()).sum();
+    if let Some(first) = skipped.first()
+        && skipped.len() == total
+    {
+        return Err(DataError::format(
+            &first.dataset,
+            format!(
+                "no episode could be read ({} skipped), the first: episode {}: {}",
+                skipped.len(),
+                first.episode,
+                first.error
+            ),
+        ));
+    }
     Ok(StatsReport {
         stats: acc.finish(),
         accumulator: acc,

@@ -1,5 +1,6 @@
 //! Pooled statistics: counts are valid steps over every sample frame of every dataset (padded
-//! steps excluded), the gripper mean is the closed fraction, and a bad episode is skipped.
+//! steps excluded), the gripper mean is the closed fraction, and a bad episode is skipped (all of them
+//! bad is an error).
 
 use bridgevla_actions::Component;
 use bridgevla_data::episode::{Episode, SourceKind};
@@ -51,10 +52,34 @@ fn counts_means_and_skips() {
     let w3 = r.stats.get(Component::Wrist3d).unwrap();
     assert!((w3.q99[0] - 0.04).abs() < 2e-3, "{w3:?}");
 
-    // Corrupt the data file: the episodes are reported as skipped, not fatal.
+    // Corrupt the data file: the episodes are reported as skipped, not fatal, while another dataset
+    // still has readable ones; with none left, no statistics is an error naming the file.
+    let other = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(other.path().join("x")).unwrap();
+    copy_dir(dir.path(), &other.path().join("x"));
     let data = dir.path().join("data/chunk-000/file-000.parquet");
     std::fs::write(&data, b"PAR1 broken").unwrap();
-    let r = pooled_stats(&[&e], 15.0, k, &bar).unwrap();
+    let good = entry(&other.path().join("x"));
+    let r = pooled_stats(&[&e, &good], 15.0, k, &bar).unwrap();
     assert_eq!(r.skipped.len(), 2);
     assert!(r.skipped[0].error.to_string().contains("file-000.parquet"));
+    assert_eq!(r.samples, 9 + 5);
+    let err = pooled_stats(&[&e], 15.0, k, &bar).unwrap_err().to_string();
+    assert!(
+        err.contains("no episode could be read (2 skipped)") && err.contains("file-000.parquet"),
+        "{err}"
+    );
+}
+
+fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    for e in std::fs::read_dir(from).unwrap() {
+        let p = e.unwrap().path();
+        let dst = to.join(p.file_name().unwrap());
+        if p.is_dir() {
+            std::fs::create_dir_all(&dst).unwrap();
+            copy_dir(&p, &dst);
+        } else {
+            std::fs::copy(&p, &dst).unwrap();
+        }
+    }
 }
