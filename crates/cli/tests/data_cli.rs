@@ -134,6 +134,51 @@ fn dataset_info_reports_counts() {
 }
 
 #[test]
+fn convert_lerobot_skips_an_episode_whose_video_is_cut_short_and_keeps_the_rest() {
+    let dir = tempfile::tempdir().unwrap();
+    let src = dir.path().join("lerobot_v21");
+    copy_tree(&fixtures().join("lerobot_v21"), &src);
+    let mp4 = src.join("videos/chunk-000/observation.images.cam_high/episode_000001.mp4");
+    let bytes = std::fs::read(&mp4).unwrap();
+    std::fs::write(&mp4, &bytes[..bytes.len() * 6 / 10]).unwrap();
+    let out = dir.path().join("out");
+    let mapping = fixtures().join("robot_mapping.toml");
+    let (ok, stdout, err) = run(&[
+        "convert",
+        "lerobot",
+        src.to_str().unwrap(),
+        "--mapping",
+        mapping.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("skipped episode 1") && err.contains("episode_000001.mp4") && err.contains("truncated"),
+        "the skipped episode and its file are named: {err}"
+    );
+    let v = last_json(&stdout);
+    assert_eq!(
+        (v["episodes"].as_u64(), v["skipped"].as_u64()),
+        (Some(1), Some(1)),
+        "{v}"
+    );
+}
+
+fn copy_tree(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let p = e.unwrap().path();
+        let dst = to.join(p.file_name().unwrap());
+        if p.is_dir() {
+            copy_tree(&p, &dst);
+        } else {
+            std::fs::copy(&p, &dst).unwrap();
+        }
+    }
+}
+
+#[test]
 fn convert_egodex_skips_a_corrupt_file_and_keeps_the_rest() {
     let dir = tempfile::tempdir().unwrap();
     let src = dir.path().join("egodex/task");
