@@ -111,9 +111,7 @@ pub fn decode_image(bytes: &[u8]) -> Result<RgbImage, String> {
         return Err("neither PNG nor JPEG".into());
     }
     let mut dec = jpeg_decoder::Decoder::new(bytes);
-    // A damaged header can claim up to 65535×65535 pixels; refuse before allocating that.
-    dec.set_max_decoding_buffer_size(MAX_DECODED_BYTES);
-    let pixels = dec.decode().map_err(|e| match e {
+    let jpeg_err = |e: jpeg_decoder::Error| match e {
         jpeg_decoder::Error::Io(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => {
             format!(
                 "JPEG data ends early ({} bytes): the file is truncated",
@@ -121,7 +119,20 @@ pub fn decode_image(bytes: &[u8]) -> Result<RgbImage, String> {
             )
         }
         e => e.to_string(),
-    })?;
+    };
+    // A damaged header can claim up to 65535×65535 pixels, and the decoder's own size limit is only
+    // checked after decoding every scan at that size (minutes): refuse from the header instead.
+    dec.read_info().map_err(jpeg_err)?;
+    if let Some(info) = dec.info() {
+        let decoded = info.width as usize * info.height as usize * 3;
+        if decoded > MAX_DECODED_BYTES {
+            return Err(format!(
+                "JPEG header claims {}×{} pixels ({decoded} bytes decoded, at most {MAX_DECODED_BYTES})",
+                info.width, info.height
+            ));
+        }
+    }
+    let pixels = dec.decode().map_err(jpeg_err)?;
     let info = dec.info().ok_or("no JPEG header")?;
     let (w, h) = (info.width as usize, info.height as usize);
     let data = match info.pixel_format {

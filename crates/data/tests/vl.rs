@@ -75,6 +75,9 @@ fn a_corrupt_image_names_its_file_and_the_other_records_still_load() {
         let err = ds.get(i).unwrap_err().to_string();
         assert!(err.contains("truncated"), "{err}");
     }
+    // Refused from the header, before any decoding at that size.
+    let err = ds.get(4).unwrap_err().to_string();
+    assert!(err.contains("claims 65000×65000"), "{err}");
     // The bad records leave the good one as it was.
     assert!(red(&ds));
 }
