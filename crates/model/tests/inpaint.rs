@@ -188,7 +188,7 @@ fn inpainted_sampling_matches_a_step_by_step_reference() {
     let blank = vec![0u8; 56 * 56 * 3];
     let v1 = view(6);
     let prefix = policy.prefix(&[&v1, &blank, &blank], "open the drawer").unwrap();
-    let (ctx, _) = policy.context(&[prefix]).unwrap();
+    let ctx = policy.context(&[prefix]).unwrap();
     let noise: [Tensor; 3] = [6, 12, 2].map(|d| {
         Tensor::arange(0f32, (k * d) as f32, &dev)
             .unwrap()

@@ -69,7 +69,14 @@ fn views_and_prompt_become_a_chunk_and_padding_changes_nothing() {
     );
     let k = policy.cfg.horizon;
     let targets: ComponentSet = [Component::Eef6d, Component::Gripper].into_iter().collect();
-    let (ctx, _) = policy.context(&[p0.clone(), p1]).unwrap();
+    let ctx = policy.context(&[p0.clone(), p1.clone()]).unwrap();
+    // The K/V alone (the last layer stops at them) are those of the full forward, to the bit.
+    let (full, _) = policy.context_with_hidden(&[p0.clone(), p1]).unwrap();
+    assert_eq!(ctx.kv.len(), full.kv.len());
+    for (a, b) in ctx.kv.iter().zip(&full.kv) {
+        assert_eq!(max_abs_diff(&a.k, &b.k), 0.0);
+        assert_eq!(max_abs_diff(&a.v, &b.v), 0.0);
+    }
     let both = policy.sample(&ctx, &noise(2, k, 0.0), targets).unwrap();
     assert_eq!(both[1].dims(), &[2, k, 12]);
     assert!(
@@ -82,7 +89,7 @@ fn views_and_prompt_become_a_chunk_and_padding_changes_nothing() {
             .all(|v| v.is_finite())
     );
     // Sample 0 alone, with no padding: the same chunk.
-    let (ctx0, _) = policy.context(&[p0]).unwrap();
+    let ctx0 = policy.context(&[p0]).unwrap();
     let n = noise(2, k, 0.0).map(|t| t.narrow(0, 0, 1).unwrap());
     let alone = policy.sample(&ctx0, &n, targets).unwrap();
     for c in 1..3 {
@@ -142,7 +149,7 @@ fn gradient_coverage(preset: &str, state: bool) {
         .prefix(&[&a, &blank, &blank], "wipe the microwave top from left to right")
         .unwrap();
     let ids_len = p1.positions.len();
-    let (mut ctx, hidden) = policy.context(&[p0, p1]).unwrap();
+    let (mut ctx, hidden) = policy.context_with_hidden(&[p0, p1]).unwrap();
     // A robot sample with a state and a human one without (a policy without state input ignores both).
     let pose = bridgevla_actions::Pose::from_xyz_euler([0.3, -0.2, 0.5], [0.1, 0.2, 0.3]);
     let robot = bridgevla_actions::robot_state(&pose, &pose.inverse(), [1.0, 0.0]);

@@ -134,7 +134,7 @@ pub fn action_loss(
         .map(|(smp, v)| (v.as_slice(), smp.instruction.as_str()))
         .collect();
     let prefixes = policy.prefixes(&batch)?;
-    let (mut ctx, _) = policy.context(&prefixes)?;
+    let mut ctx = policy.context(&prefixes)?;
     let states: Vec<_> = samples.iter().map(|smp| smp.state).collect();
     policy.attach_state(&mut ctx, &states)?;
     let ctx = ctx.repeat(r)?;
@@ -219,7 +219,7 @@ pub fn vl_loss(
         prefixes.push(p);
         labels.push(l);
     }
-    let (_, hidden) = policy.context(&prefixes)?;
+    let (_, hidden) = policy.context_with_hidden(&prefixes)?;
     let mut total: Option<Tensor> = None;
     let mut sum = 0.0;
     for (j, l) in labels.iter().enumerate() {

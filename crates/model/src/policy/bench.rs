@@ -41,7 +41,7 @@ pub fn bench_chunk(preset: &str, iters: usize, device: &Device) -> Result<ChunkB
         let t0 = Instant::now();
         let prefix = p.prefix(&[&views[0], &views[1], &views[2]], prompt)?;
         tokens = prefix.positions.len();
-        let (ctx, _) = p.context(&[prefix])?;
+        let ctx = p.context(&[prefix])?;
         device.synchronize()?;
         let t1 = Instant::now();
         let k = p.cfg.horizon;

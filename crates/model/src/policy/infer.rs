@@ -93,7 +93,7 @@ impl BridgePolicy {
         }
         let batch: Vec<(&[&[u8]], &str)> = requests.iter().map(|r| (r.views.as_slice(), r.prompt)).collect();
         let prefixes = self.prefixes(&batch)?;
-        let (mut ctx, _) = self.context(&prefixes)?;
+        let mut ctx = self.context(&prefixes)?;
         let states: Vec<_> = requests.iter().map(|r| r.state).collect();
         self.attach_state(&mut ctx, &states)?;
         let b = requests.len();

@@ -237,9 +237,25 @@ impl BridgePolicy {
             .collect()
     }
 
-    /// Runs a batch of prefixes through the LLM once: their per-layer K/V for the suffix, and the final
-    /// hidden states `(b, s_max, hidden)` for the next-token loss.
-    pub fn context(&self, prefixes: &[Prefix]) -> Result<(PrefixContext, Tensor)> {
+    /// Runs a batch of prefixes through the LLM once for their per-layer K/V, all the suffix reads: the
+    /// last layer stops at its K/V ([`TextModel::fill_cache`](crate::qwen2_5_vl::text::TextModel::fill_cache)).
+    pub fn context(&self, prefixes: &[Prefix]) -> Result<PrefixContext> {
+        Ok(self.run_prefixes(prefixes, false)?.0)
+    }
+
+    /// [`BridgePolicy::context`] and the final hidden states `(b, s_max, hidden)`, for the next-token loss.
+    pub fn context_with_hidden(&self, prefixes: &[Prefix]) -> Result<(PrefixContext, Tensor)> {
+        let (ctx, hidden) = self.run_prefixes(prefixes, true)?;
+        let hidden = hidden.ok_or_else(|| candle_core::Error::Msg("no hidden states".into()))?;
+        Ok((ctx, hidden))
+    }
+
+    /// The prefixes padded to one length and run through the LLM; the hidden states if `want_hidden`.
+    fn run_prefixes(
+        &self,
+        prefixes: &[Prefix],
+        want_hidden: bool,
+    ) -> Result<(PrefixContext, Option<Tensor>)> {
         let device = self.device();
         let b = prefixes.len();
         let s_max = prefixes.iter().map(|p| p.positions.len()).max().unwrap_or(0);
@@ -272,10 +288,18 @@ impl BridgePolicy {
             .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
         let mask = causal_mask(s_max, 0, &device)?;
         let mut cache = KvCache::new(self.vlm.text.layers().len());
-        let h = self
-            .vlm
-            .text
-            .forward_embeds(&embeds, &rope, Some(&mask), Some(&mut cache))?;
+        let h = if want_hidden {
+            Some(
+                self.vlm
+                    .text
+                    .forward_embeds(&embeds, &rope, Some(&mask), Some(&mut cache))?,
+            )
+        } else {
+            self.vlm
+                .text
+                .fill_cache(&embeds, &rope, Some(&mask), &mut cache)?;
+            None
+        };
         let kv = cache
             .layers
             .into_iter()

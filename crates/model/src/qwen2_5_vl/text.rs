@@ -249,6 +249,28 @@ impl TextModel {
         self.norm.forward(&x)
     }
 
+    /// Fills `cache` with every layer's K/V of `embeds` and nothing more: the last layer stops at its
+    /// K/V, whose attention output, MLP and the final norm only the hidden states would need (an action
+    /// expert reads the prefix through its K/V alone).
+    pub fn fill_cache(
+        &self,
+        embeds: &Tensor,
+        rope: &RotaryTable,
+        mask: Option<&Tensor>,
+        cache: &mut KvCache,
+    ) -> Result<()> {
+        let Some((last, others)) = self.layers.split_last() else {
+            return Ok(());
+        };
+        let mut x = embeds.clone();
+        for (i, layer) in others.iter().enumerate() {
+            x = layer.forward(&x, rope, mask, Some((&mut *cache, i)))?;
+        }
+        let (_, k, v) = last.qkv(&x, rope)?;
+        cache.append(others.len(), k, v)?;
+        Ok(())
+    }
+
     /// The final norm alone (for a partner that ran the layers itself).
     pub fn final_norm(&self, x: &Tensor) -> Result<Tensor> {
         self.norm.forward(x)
