@@ -19,6 +19,7 @@
 pub mod attention;
 pub mod autocast;
 pub mod cpu_kernels;
+mod exp;
 pub mod gemm;
 pub mod linear;
 pub mod mlp;

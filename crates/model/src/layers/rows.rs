@@ -14,22 +14,35 @@
 //! ```
 
 use candle_core::{DType, Layout, Result};
+
+use super::cpu_kernels::CpuKernels;
 use num_traits::Float;
 
 /// The element types the fused kernels run in: f32 (training) and f64 (gradient checks).
 pub trait Real: Float + Send + Sync + std::iter::Sum + 'static {
     fn from_f64(v: f64) -> Self;
+
+    /// `x[i] = e^(x[i] − shift)` in place, 0 where `x[i]` is −∞; vectorised in f32 for `kernels`.
+    fn exp_shifted(kernels: CpuKernels, x: &mut [Self], shift: Self);
 }
 
 impl Real for f32 {
     fn from_f64(v: f64) -> Self {
         v as f32
     }
+
+    fn exp_shifted(kernels: CpuKernels, x: &mut [f32], shift: f32) {
+        super::exp::exp_shifted_into(kernels, x, shift)
+    }
 }
 
 impl Real for f64 {
     fn from_f64(v: f64) -> Self {
         v
+    }
+
+    fn exp_shifted(_: CpuKernels, x: &mut [f64], shift: f64) {
+        x.iter_mut().for_each(|v| *v = (*v - shift).exp());
     }
 }
 

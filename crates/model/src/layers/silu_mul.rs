@@ -24,6 +24,7 @@
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, Layout, Result, Shape, Tensor};
 
 use super::cpu_kernels::{self, CpuKernels};
+use super::exp::exp_f32;
 use super::rows::{Real, fused_cpu, last_dim, map_rows, real_storages};
 
 /// `silu(g) ⊙ u`: the fused CPU op (differentiable) where it applies, else candle's ops.
@@ -100,32 +101,6 @@ unsafe fn sigmoid_avx512(x: &[f32], out: &mut [f32]) {
 #[target_feature(enable = "avx2,fma")]
 unsafe fn sigmoid_avx2(x: &[f32], out: &mut [f32]) {
     sigmoid_plain(x, out)
-}
-
-/// `e^x` in f32 to about 2 ulp (Cephes' `expf`: `x = n·ln 2 + r`, a degree-6 polynomial in `r`,
-/// then `2^n` through the exponent bits), without branches; inputs are clamped to where `e^x` is a
-/// normal f32, so `e^−∞ ≈ 1e−38` (`σ(−∞) = 0` still) and NaN stays NaN.
-#[inline(always)]
-fn exp_f32(x: f32) -> f32 {
-    const LOG2E: f32 = std::f32::consts::LOG2_E;
-    // ln 2 split in two so that n·LN2_HI is exact.
-    const LN2_HI: f32 = 0.693_359_4;
-    const LN2_LO: f32 = -2.121_944_4e-4;
-    let x = x.clamp(-87.0, 88.0);
-    let n = (x * LOG2E + 0.5).floor();
-    let r = x - n * LN2_HI - n * LN2_LO;
-    let mut p = 1.987_569_1e-4_f32;
-    p = p * r + 1.398_199_9e-3;
-    p = p * r + 8.333_452e-3;
-    p = p * r + 4.166_579_6e-2;
-    p = p * r + 0.166_666_65;
-    p = p * r + 0.5;
-    let e = p * r * r + r + 1.0;
-    // n ∈ [−126, 127] after the clamp, so 2^n is a normal number, its biased exponent n + 127 an
-    // integer below 2^23: added to 2^23 it is the low bits of that float. (A float-to-int cast
-    // would not vectorise: its saturation is done lane by lane.)
-    let biased = (n + 127.0 + 8_388_608.0).to_bits().wrapping_sub(0x4B00_0000);
-    e * f32::from_bits(biased << 23)
 }
 
 /// `silu(g) ⊙ u` over rows of `n` (the last dimension; the op is elementwise, rows only share the
@@ -235,7 +210,7 @@ impl CustomOp3 for SiluMulGradG {
 
 #[cfg(test)]
 mod tests {
-    use super::{CpuKernels, exp_f32, silu_mul_grad_g, silu_mul_slices};
+    use super::{CpuKernels, silu_mul_grad_g, silu_mul_slices};
     use crate::testing::kernels_to_test;
 
     #[test]
@@ -267,23 +242,5 @@ mod tests {
                 "{k}: gradient"
             );
         }
-    }
-
-    #[test]
-    fn exp_f32_is_within_a_few_ulp_of_the_library_exp() {
-        let mut worst = 0f64;
-        for i in 0..=200_000 {
-            // The reference takes the same (f32) input.
-            let x = (-87.0 + 175.0 * i as f64 / 200_000.0) as f32;
-            let want = (x as f64).exp();
-            let got = exp_f32(x) as f64;
-            worst = worst.max(((got - want) / want).abs());
-        }
-        assert!(
-            worst < 4.0 * f32::EPSILON as f64,
-            "worst relative error {worst:e}"
-        );
-        assert!(exp_f32(f32::NAN).is_nan());
-        assert!(exp_f32(f32::NEG_INFINITY) < 1e-37);
     }
 }

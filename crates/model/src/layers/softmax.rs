@@ -4,7 +4,8 @@
 //! its true gradient is exactly zero, so detaching only saves work. A row must hold at least one
 //! finite entry (an all −∞ row is NaN, as in torch).
 //!
-//! Tracked inputs on the CPU (f32, f64) go through [`SoftmaxLastDim`], one fused pass per row with
+//! Tracked inputs on the CPU (f32, f64) go through [`SoftmaxLastDim`], one fused pass per row (its f32
+//! exponential vectorised, `super::exp`) with
 //! its own fused backward `∂x = y ⊙ (g − Σ g ⊙ y)`; elsewhere (CUDA) through the composite form.
 //!
 //! ```
@@ -17,6 +18,7 @@
 
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, D, Layout, Result, Shape, Tensor};
 
+use super::cpu_kernels::{self, CpuKernels};
 use super::is_tracked;
 use super::rows::{Real, fused_cpu, last_dim, map_rows, real_storages};
 
@@ -43,15 +45,20 @@ pub fn softmax_composite(x: &Tensor) -> Result<Tensor> {
 #[derive(Debug, Clone, Copy)]
 pub struct SoftmaxLastDim;
 
-fn softmax_rows<T: Real>(x: &[T], n: usize) -> Vec<T> {
+fn softmax_rows<T: Real>(kernels: CpuKernels, x: &[T], n: usize) -> Vec<T> {
     map_rows(x, n, |_, row, out| {
-        let max = row.iter().fold(T::neg_infinity(), |m, &v| m.max(v));
-        for (o, &v) in out.iter_mut().zip(row) {
-            *o = (v - max).exp();
-        }
-        let inv = T::one() / out.iter().copied().sum::<T>();
-        out.iter_mut().for_each(|o| *o = *o * inv);
+        out.copy_from_slice(row);
+        normalise_exp(kernels, out);
     })
+}
+
+/// `out = softmax(out)` in place: the max, the shifted exponentials (vectorised in f32), their sum in
+/// order (so every kernel path gives the same bits) and the division.
+fn normalise_exp<T: Real>(kernels: CpuKernels, out: &mut [T]) {
+    let max = out.iter().fold(T::neg_infinity(), |m, &v| m.max(v));
+    T::exp_shifted(kernels, out, max);
+    let inv = T::one() / out.iter().copied().sum::<T>();
+    out.iter_mut().for_each(|o| *o = *o * inv);
 }
 
 /// `∂x = y ⊙ (g − Σ g ⊙ y)` per row, from the output `y` and its gradient `g`.
@@ -73,7 +80,9 @@ impl CustomOp1 for SoftmaxLastDim {
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let n = last_dim(l);
-        let out = real_storages!(self.name(), (s, l, "x"), |x| softmax_rows(x, n));
+        // Read on the calling thread (a `with_kernels` scope holds there), used on the pool's.
+        let kernels = cpu_kernels::kernels().map_err(candle_core::Error::wrap)?;
+        let out = real_storages!(self.name(), (s, l, "x"), |x| softmax_rows(kernels, x, n));
         Ok((out, l.shape().clone()))
     }
 
@@ -159,6 +168,7 @@ pub fn scaled_masked_softmax(x: &Tensor, scale: f64, mask: Option<&Tensor>) -> R
 
 /// `softmax(scale · x + mask)` per row; `mask_row(i)` is row i's mask (None: no mask).
 fn scaled_softmax_rows<'m, T: Real>(
+    kernels: CpuKernels,
     x: &[T],
     n: usize,
     scale: T,
@@ -177,10 +187,7 @@ fn scaled_softmax_rows<'m, T: Real>(
                 }
             }
         }
-        let max = out.iter().fold(T::neg_infinity(), |m, &v| m.max(v));
-        out.iter_mut().for_each(|o| *o = (*o - max).exp());
-        let inv = T::one() / out.iter().copied().sum::<T>();
-        out.iter_mut().for_each(|o| *o = *o * inv);
+        normalise_exp(kernels, out);
     })
 }
 
@@ -202,7 +209,9 @@ impl CustomOp1 for ScaledSoftmax {
 
     fn cpu_fwd(&self, s: &CpuStorage, l: &Layout) -> Result<(CpuStorage, Shape)> {
         let n = last_dim(l);
+        let kernels = cpu_kernels::kernels().map_err(candle_core::Error::wrap)?;
         let out = real_storages!(self.name(), (s, l, "x"), |x| scaled_softmax_rows(
+            kernels,
             x,
             n,
             Real::from_f64(self.scale),
@@ -257,8 +266,9 @@ impl CustomOp2 for MaskedSoftmax {
                 l1.dims()
             )
         }
+        let kernels = cpu_kernels::kernels().map_err(candle_core::Error::wrap)?;
         let out = real_storages!(self.name(), (s1, l1, "x", s2, l2, "mask"), |x, m| {
-            scaled_softmax_rows(x, n, Real::from_f64(self.scale), |i| {
+            scaled_softmax_rows(kernels, x, n, Real::from_f64(self.scale), |i| {
                 let r = if per == usize::MAX { 0 } else { i / per } * s_q + i % s_q;
                 Some(&m[r * n..(r + 1) * n])
             })
