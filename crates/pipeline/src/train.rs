@@ -40,6 +40,11 @@ pub fn train_recipe(recipe: TrainRecipe, resume: bool) -> Result<RunSummary> {
         out,
         source: Box::new(source),
     })?;
+    if world.rank == 0 {
+        for note in trainer.resume_notes() {
+            eprintln!("warning: {note}");
+        }
+    }
     let bar = if world.rank == 0 {
         train_bar(&name)
     } else {

@@ -8,6 +8,12 @@
 //!
 //! Because the batch loss is Σ w·loss / B_global (SPEC §5), the sum of the ranks' gradients is the gradient
 //! of the global batch: N processes with B/N samples each step exactly like one process with B.
+//!
+//! A rank that dies or hangs never leaves the others waiting forever: every read and write on the TCP
+//! connections gives up after `BRIDGEVLA_DIST_TIMEOUT` seconds (default 1800, [`DEFAULT_TIMEOUT`]), a closed
+//! connection fails at once, and the error names the rank on the other end. When rank 0's reduction fails
+//! on rank r it tells the remaining ranks, so that each of them names r too. (NCCL's own reductions are not
+//! covered: NCCL has its own watchdog.)
 
 use std::io::{self, Read, Write};
 use std::net::{TcpListener, TcpStream};
@@ -16,12 +22,49 @@ use std::time::{Duration, Instant};
 use candle_core::Tensor;
 use thiserror::Error;
 
+/// Seconds a rank waits on another (for its share of an all-reduce, its reply, the rendezvous) before it
+/// gives up with an error naming that rank.
+pub const TIMEOUT_ENV: &str = "BRIDGEVLA_DIST_TIMEOUT";
+/// 30 minutes, as `torch.distributed`: the other ranks wait in the next all-reduce while rank 0 writes a
+/// checkpoint, which takes minutes for the large presets.
+pub const DEFAULT_TIMEOUT: Duration = Duration::from_secs(1800);
+
+/// The length rank 0 sends in place of a sum when the reduction failed: the next 8 bytes name the rank it
+/// failed on, so that every rank reports the culprit rather than "rank 0 went away".
+const ABORT: u64 = u64::MAX;
+
 #[derive(Debug, Error)]
 pub enum DistError {
     #[error("{var}: {message}")]
     Env { var: &'static str, message: String },
     #[error("rendezvous with {addr}: {source}")]
     Connect { addr: String, source: io::Error },
+    #[error("rendezvous on {addr}: rank(s) {missing:?} did not join within {secs} s ({TIMEOUT_ENV})")]
+    Missing {
+        addr: String,
+        missing: Vec<usize>,
+        secs: f64,
+    },
+    #[error("{op}: rank {rank} did not answer within {secs} s ({TIMEOUT_ENV}); it hung or died")]
+    PeerTimeout {
+        op: &'static str,
+        rank: usize,
+        secs: f64,
+    },
+    #[error("{op}: rank {rank} closed the connection (it exited or crashed): {source}")]
+    PeerGone {
+        op: &'static str,
+        rank: usize,
+        source: io::Error,
+    },
+    #[error("{op}: with rank {rank}: {source}")]
+    PeerIo {
+        op: &'static str,
+        rank: usize,
+        source: io::Error,
+    },
+    #[error("all-reduce: rank {rank} failed (rank 0 gave up on it)")]
+    PeerFailed { rank: usize },
     #[error("all-reduce: {0}")]
     Io(#[from] io::Error),
     #[error("all-reduce: {0}")]
@@ -36,6 +79,36 @@ pub enum DistError {
     },
 }
 
+impl DistError {
+    /// Names `rank` in an I/O failure of `op` with it: a timeout, a closed connection, or another error.
+    fn peer(op: &'static str, rank: usize, timeout: Duration, source: io::Error) -> Self {
+        use io::ErrorKind::*;
+        match source.kind() {
+            WouldBlock | TimedOut => DistError::PeerTimeout {
+                op,
+                rank,
+                secs: timeout.as_secs_f64(),
+            },
+            UnexpectedEof | ConnectionReset | ConnectionAborted | BrokenPipe => {
+                DistError::PeerGone { op, rank, source }
+            }
+            _ => DistError::PeerIo { op, rank, source },
+        }
+    }
+
+    /// The rank this error is about, when it is about one.
+    pub fn rank(&self) -> Option<usize> {
+        match self {
+            DistError::PeerTimeout { rank, .. }
+            | DistError::PeerGone { rank, .. }
+            | DistError::PeerIo { rank, .. }
+            | DistError::PeerFailed { rank }
+            | DistError::Length { rank, .. } => Some(*rank),
+            _ => None,
+        }
+    }
+}
+
 /// Where this process stands in the job.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct WorldConfig {
@@ -45,6 +118,9 @@ pub struct WorldConfig {
     pub local_rank: usize,
     pub master_addr: String,
     pub master_port: u16,
+    /// How long a rank waits on another before failing with an error naming it (`BRIDGEVLA_DIST_TIMEOUT`,
+    /// seconds; default [`DEFAULT_TIMEOUT`]).
+    pub timeout: Duration,
 }
 
 impl WorldConfig {
@@ -56,19 +132,35 @@ impl WorldConfig {
             local_rank: 0,
             master_addr: "127.0.0.1".into(),
             master_port: 0,
+            timeout: DEFAULT_TIMEOUT,
         }
     }
 
-    /// From `RANK`, `WORLD_SIZE`, `LOCAL_RANK`, `MASTER_ADDR`, `MASTER_PORT`; a single process when
-    /// `WORLD_SIZE` is unset.
+    /// From `RANK`, `WORLD_SIZE`, `LOCAL_RANK`, `MASTER_ADDR`, `MASTER_PORT` and `BRIDGEVLA_DIST_TIMEOUT`;
+    /// a single process when `WORLD_SIZE` is unset.
     pub fn from_env() -> Result<Self, DistError> {
         Self::from_vars(|var| std::env::var(var).ok())
     }
 
     /// As [`WorldConfig::from_env`], reading the variables through `get`.
     pub fn from_vars(get: impl Fn(&str) -> Option<String>) -> Result<Self, DistError> {
+        let timeout = match get(TIMEOUT_ENV) {
+            None => DEFAULT_TIMEOUT,
+            Some(v) => match v.parse::<f64>() {
+                Ok(secs) if secs.is_finite() && secs > 0.0 => Duration::from_secs_f64(secs),
+                _ => {
+                    return Err(DistError::Env {
+                        var: TIMEOUT_ENV,
+                        message: format!("{v:?} is not a positive number of seconds"),
+                    });
+                }
+            },
+        };
         let Some(world) = get("WORLD_SIZE") else {
-            return Ok(Self::single());
+            return Ok(WorldConfig {
+                timeout,
+                ..Self::single()
+            });
         };
         let parse = |var: &'static str, v: Option<String>| -> Result<usize, DistError> {
             let v = v.ok_or(DistError::Env {
@@ -103,18 +195,27 @@ impl WorldConfig {
             local_rank,
             master_addr: get("MASTER_ADDR").unwrap_or("127.0.0.1".into()),
             master_port,
+            timeout,
         })
     }
 }
 
-/// The connections of one process: rank 0 holds one per other rank, the others one to rank 0.
+/// The connections of one process: rank 0 holds one per other rank, the others one to rank 0. Every read
+/// and write on them gives up after the world's timeout, naming the rank on the other end.
 pub struct Collective {
     rank: usize,
     world_size: usize,
     peers: Vec<TcpStream>,
+    timeout: Duration,
     /// The device-to-device path, once [`Collective::use_nccl`] set it up.
     #[cfg(feature = "nccl")]
     nccl: Option<crate::nccl::NcclComm>,
+}
+
+/// What rank 0 sends back: the sum, or word that the reduction failed on a rank.
+enum Reply {
+    Sum(Vec<f32>),
+    Abort(usize),
 }
 
 fn write_f32s(s: &mut TcpStream, values: &[f32]) -> io::Result<()> {
@@ -126,51 +227,97 @@ fn write_f32s(s: &mut TcpStream, values: &[f32]) -> io::Result<()> {
     s.write_all(&buf)
 }
 
-fn read_f32s(s: &mut TcpStream) -> io::Result<Vec<f32>> {
-    let mut len = [0u8; 8];
-    s.read_exact(&mut len)?;
-    let n = u64::from_le_bytes(len) as usize;
-    let mut bytes = vec![
-        0u8;
-        n.checked_mul(4)
-            .ok_or_else(|| io::Error::other("length overflow"))?
-    ];
-    s.read_exact(&mut bytes)?;
-    Ok(bytes
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect())
+fn read_u64(s: &mut TcpStream) -> io::Result<u64> {
+    let mut b = [0u8; 8];
+    s.read_exact(&mut b)?;
+    Ok(u64::from_le_bytes(b))
+}
+
+/// A frame of `expected` values from `rank` (or rank 0's abort word); any other length is an error before
+/// anything is allocated.
+fn read_frame(
+    s: &mut TcpStream,
+    rank: usize,
+    expected: usize,
+    timeout: Duration,
+) -> Result<Reply, DistError> {
+    let io_err = |e| DistError::peer("all-reduce", rank, timeout, e);
+    let n = read_u64(s).map_err(io_err)?;
+    if n == ABORT {
+        let culprit = read_u64(s).map_err(io_err)?;
+        return Ok(Reply::Abort(culprit as usize));
+    }
+    if n != expected as u64 {
+        return Err(DistError::Length {
+            rank,
+            expected,
+            got: n as usize,
+        });
+    }
+    let mut bytes = vec![0u8; expected * 4];
+    s.read_exact(&mut bytes).map_err(io_err)?;
+    Ok(Reply::Sum(
+        bytes
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect(),
+    ))
+}
+
+fn with_timeouts(s: TcpStream, timeout: Duration) -> io::Result<TcpStream> {
+    s.set_nonblocking(false)?;
+    s.set_nodelay(true)?;
+    s.set_read_timeout(Some(timeout))?;
+    s.set_write_timeout(Some(timeout))?;
+    Ok(s)
 }
 
 impl Collective {
     /// Joins the job: rank 0 listens on `MASTER_PORT` and waits for everyone; the others connect, retrying
-    /// until `timeout` (ranks start in any order).
+    /// (ranks start in any order). Either gives up after `timeout`; later operations wait at most the
+    /// world's `timeout` on any rank.
     pub fn connect(world: &WorldConfig, timeout: Duration) -> Result<Self, DistError> {
         let addr = format!("{}:{}", world.master_addr, world.master_port);
+        let deadline = Instant::now() + timeout;
         let mut peers = Vec::new();
         if world.world_size > 1 && world.rank == 0 {
             let listener = TcpListener::bind(&addr).map_err(|source| DistError::Connect {
                 addr: addr.clone(),
                 source,
             })?;
+            // Polled, so that a rank that never starts ends the wait at the deadline.
+            listener.set_nonblocking(true)?;
             let mut by_rank: Vec<Option<TcpStream>> = (0..world.world_size).map(|_| None).collect();
-            for _ in 1..world.world_size {
-                let (mut s, _) = listener.accept()?;
-                s.set_nodelay(true)?;
-                let mut r = [0u8; 8];
-                s.read_exact(&mut r)?;
-                let r = u64::from_le_bytes(r) as usize;
+            let mut joined = 1;
+            while joined < world.world_size {
+                let s = match listener.accept() {
+                    Ok((s, _)) => with_timeouts(s, world.timeout)?,
+                    Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
+                        if Instant::now() >= deadline {
+                            return Err(DistError::Missing {
+                                addr,
+                                missing: (1..world.world_size).filter(|r| by_rank[*r].is_none()).collect(),
+                                secs: timeout.as_secs_f64(),
+                            });
+                        }
+                        std::thread::sleep(Duration::from_millis(20));
+                        continue;
+                    }
+                    Err(e) => return Err(DistError::Io(e)),
+                };
+                let mut s = s;
+                let r = read_u64(&mut s)? as usize;
                 if r == 0 || r >= world.world_size || by_rank[r].is_some() {
                     return Err(DistError::Io(io::Error::other(format!(
                         "unexpected rank {r} joined"
                     ))));
                 }
                 by_rank[r] = Some(s);
+                joined += 1;
             }
             peers = by_rank.into_iter().flatten().collect();
         } else if world.world_size > 1 {
-            let deadline = Instant::now() + timeout;
-            let mut s = loop {
+            let s = loop {
                 match TcpStream::connect(&addr) {
                     Ok(s) => break s,
                     Err(e) if Instant::now() >= deadline => {
@@ -179,14 +326,16 @@ impl Collective {
                     Err(_) => std::thread::sleep(Duration::from_millis(20)),
                 }
             };
-            s.set_nodelay(true)?;
-            s.write_all(&(world.rank as u64).to_le_bytes())?;
+            let mut s = with_timeouts(s, world.timeout)?;
+            s.write_all(&(world.rank as u64).to_le_bytes())
+                .map_err(|e| DistError::peer("rendezvous", 0, world.timeout, e))?;
             peers.push(s);
         }
         Ok(Collective {
             rank: world.rank,
             world_size: world.world_size,
             peers,
+            timeout: world.timeout,
             #[cfg(feature = "nccl")]
             nccl: None,
         })
@@ -226,61 +375,83 @@ impl Collective {
 
     /// Sends rank 0's `bytes` to every rank (replacing theirs).
     pub fn broadcast_bytes(&mut self, bytes: &mut Vec<u8>) -> Result<(), DistError> {
+        let timeout = self.timeout;
         if self.rank == 0 {
-            for peer in &mut self.peers {
-                peer.write_all(&(bytes.len() as u64).to_le_bytes())?;
-                peer.write_all(bytes)?;
+            for (i, peer) in self.peers.iter_mut().enumerate() {
+                let mut frame = (bytes.len() as u64).to_le_bytes().to_vec();
+                frame.extend_from_slice(bytes);
+                peer.write_all(&frame)
+                    .map_err(|e| DistError::peer("broadcast", i + 1, timeout, e))?;
             }
         } else if let Some(peer) = self.peers.first_mut() {
-            let mut len = [0u8; 8];
-            peer.read_exact(&mut len)?;
-            let n = u64::from_le_bytes(len);
+            let io_err = |e| DistError::peer("broadcast", 0, timeout, e);
+            let n = read_u64(peer).map_err(io_err)?;
             if n > 1 << 20 {
                 return Err(DistError::Io(io::Error::other(format!(
                     "broadcast of {n} bytes: not a bridgevla rank 0"
                 ))));
             }
             bytes.resize(n as usize, 0);
-            peer.read_exact(bytes)?;
+            peer.read_exact(bytes).map_err(io_err)?;
         }
         Ok(())
     }
 
-    /// Replaces `values` by the sum over all ranks, bit-identical on every rank.
+    /// Replaces `values` by the sum over all ranks, bit-identical on every rank. A rank that closes its
+    /// connection or stays silent past the timeout fails the call on every rank with an error naming it.
     pub fn all_reduce_sum(&mut self, values: &mut [f32]) -> Result<(), DistError> {
         if self.world_size == 1 {
             return Ok(());
         }
+        let timeout = self.timeout;
         if self.rank == 0 {
-            // Add in rank order (0, 1, 2, ...) so the result does not depend on who arrived first.
-            let mut sum: Vec<f64> = values.iter().map(|&v| v as f64).collect();
-            for (i, peer) in self.peers.iter_mut().enumerate() {
-                let got = read_f32s(peer)?;
-                if got.len() != values.len() {
-                    return Err(DistError::Length {
-                        rank: i + 1,
-                        expected: values.len(),
-                        got: got.len(),
-                    });
+            match self.reduce_at_root(values) {
+                Ok(()) => Ok(()),
+                Err(e) => {
+                    // Tell the others whom it failed on (best effort: some may be gone too).
+                    if let Some(culprit) = e.rank() {
+                        let mut frame = ABORT.to_le_bytes().to_vec();
+                        frame.extend_from_slice(&(culprit as u64).to_le_bytes());
+                        for (i, peer) in self.peers.iter_mut().enumerate() {
+                            if i + 1 != culprit {
+                                let _ = peer.write_all(&frame);
+                            }
+                        }
+                    }
+                    Err(e)
                 }
-                sum.iter_mut().zip(&got).for_each(|(s, g)| *s += *g as f64);
-            }
-            values.iter_mut().zip(&sum).for_each(|(v, s)| *v = *s as f32);
-            for peer in &mut self.peers {
-                write_f32s(peer, values)?;
             }
         } else {
             let peer = &mut self.peers[0];
-            write_f32s(peer, values)?;
-            let got = read_f32s(peer)?;
-            if got.len() != values.len() {
-                return Err(DistError::Length {
-                    rank: 0,
-                    expected: values.len(),
-                    got: got.len(),
-                });
+            write_f32s(peer, values).map_err(|e| DistError::peer("all-reduce", 0, timeout, e))?;
+            match read_frame(peer, 0, values.len(), timeout)? {
+                Reply::Sum(got) => values.copy_from_slice(&got),
+                Reply::Abort(rank) => return Err(DistError::PeerFailed { rank }),
             }
-            values.copy_from_slice(&got);
+            Ok(())
+        }
+    }
+
+    /// Rank 0's part: receive every rank's buffer, add in rank order, send the sum back.
+    fn reduce_at_root(&mut self, values: &mut [f32]) -> Result<(), DistError> {
+        let timeout = self.timeout;
+        // Add in rank order (0, 1, 2, ...) so the result does not depend on who arrived first.
+        let mut sum: Vec<f64> = values.iter().map(|&v| v as f64).collect();
+        for (i, peer) in self.peers.iter_mut().enumerate() {
+            match read_frame(peer, i + 1, values.len(), timeout)? {
+                Reply::Sum(got) => sum.iter_mut().zip(&got).for_each(|(s, g)| *s += *g as f64),
+                Reply::Abort(_) => {
+                    return Err(DistError::PeerIo {
+                        op: "all-reduce",
+                        rank: i + 1,
+                        source: io::Error::other("sent rank 0's abort word: not a bridgevla rank"),
+                    });
+                }
+            }
+        }
+        values.iter_mut().zip(&sum).for_each(|(v, s)| *v = *s as f32);
+        for (i, peer) in self.peers.iter_mut().enumerate() {
+            write_f32s(peer, values).map_err(|e| DistError::peer("all-reduce", i + 1, timeout, e))?;
         }
         Ok(())
     }

@@ -4,6 +4,7 @@ use std::path::{Path, PathBuf};
 
 use thiserror::Error;
 
+use crate::checkpoint::CheckpointError;
 use crate::distributed::DistError;
 
 #[derive(Debug, Error)]
@@ -16,6 +17,9 @@ pub enum TrainError {
     Config(String),
     #[error("checkpoint {}: {message}", path.display())]
     Checkpoint { path: PathBuf, message: String },
+    /// A checkpoint file that does not match the folder's manifest (the error names the file).
+    #[error("checkpoint {0}")]
+    Verify(#[from] CheckpointError),
     #[error(
         "{count} steps had a non-finite loss or gradient (the last at step {step}); stopping (max_nonfinite = {max})"
     )]

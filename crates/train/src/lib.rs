@@ -11,10 +11,12 @@
 //! - [`schedule`] — warm-up + cosine learning rate.
 //! - [`overrides`] — `--set key=value` on a TOML recipe.
 //! - [`targets`] — the target set of each draw: supervision ∩ stage ∩ the binding draw for robot data.
-//! - [`checkpoint`] — atomic, fsynced checkpoint folders with keep-last-N.
+//! - [`checkpoint`] — atomic, fsynced checkpoint folders with keep-last-N, sealed by a manifest of sizes
+//!   and checksums that loading and resuming verify.
 //! - [`metrics`] — `metrics.jsonl`, safe across crashes and resumes.
 //! - [`plots`] — PNG loss curves per component.
-//! - [`distributed`] — the `RANK`/`WORLD_SIZE` rendezvous and a TCP all-reduce for data-parallel training.
+//! - [`distributed`] — the `RANK`/`WORLD_SIZE` rendezvous and a TCP all-reduce for data-parallel training,
+//!   with a timeout that names a dead or hung rank.
 //! - `nccl` (feature `nccl`) — the same all-reduce device to device over NCCL on GPUs.
 //!
 //! - [`recipe`] — the TOML recipes of the three stages and their ablations (`base` + overrides).

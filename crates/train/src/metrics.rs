@@ -39,7 +39,10 @@ impl MetricsLog {
                     text.push_str(&v.to_string());
                     text.push('\n');
                 }
-                std::fs::write(path, text)?;
+                // Through a temporary file and a rename, so a kill while trimming keeps the old log whole.
+                let tmp = path.with_extension("jsonl.tmp");
+                std::fs::write(&tmp, text)?;
+                std::fs::rename(&tmp, path)?;
             }
             None if path.exists() => std::fs::write(path, "")?,
             _ => {}

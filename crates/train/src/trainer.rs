@@ -4,12 +4,13 @@
 //!
 //! A run folder holds `recipe.toml` (the resolved recipe), `norm_stats.json`, `metrics.jsonl`, `loss.png`
 //! and `checkpoints/step_<N>/`. Each checkpoint is a complete policy folder (what `eval` and `serve` load)
-//! plus `optimizer.safetensors` and `trainer_state.json`, so `--resume` continues exactly where it stopped:
-//! on CPU an interrupted and resumed run ends with the same bytes as an uninterrupted one.
+//! plus `optimizer.safetensors`, `trainer_state.json` and the `manifest.json` that seals it, so `--resume`
+//! continues exactly where it stopped, from the newest checkpoint that verifies: on CPU an interrupted and
+//! resumed run ends with the same bytes as an uninterrupted one.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
 use bridgevla_data::loader::{Loader, LoaderConfig, Sample};
@@ -20,7 +21,7 @@ use candle_core::{Device, Tensor, Var};
 use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 
-use crate::checkpoint::CheckpointDir;
+use crate::checkpoint::{CheckpointDir, MANIFEST, Search, Verified, pause_point, verify};
 use crate::distributed::{Collective, WorldConfig};
 use crate::error::{Result, TrainError};
 use crate::metrics::MetricsLog;
@@ -48,18 +49,76 @@ struct TrainerState {
     seed: u64,
 }
 
-/// The checkpoint a path names: a checkpoint folder itself, or the newest one of a run folder.
+/// The checkpoint a path names: a checkpoint folder itself (which must verify against its manifest), or the
+/// newest checkpoint of a run folder that verifies; newer ones that do not are passed over with a warning
+/// on stderr.
 pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf> {
+    let (dir, notes) = resolve_checkpoint_noting(path)?;
+    for n in notes {
+        eprintln!("warning: {n}");
+    }
+    Ok(dir)
+}
+
+/// As [`resolve_checkpoint`], returning the warnings instead of printing them.
+pub fn resolve_checkpoint_noting(path: &Path) -> Result<(PathBuf, Vec<String>)> {
     if path.join("policy.json").exists() {
-        return Ok(path.to_path_buf());
+        let notes = match verify(path)? {
+            Verified::Manifest { .. } => Vec::new(),
+            Verified::Unverified => vec![unverified_note(path)],
+        };
+        return Ok((path.to_path_buf(), notes));
     }
     let ckpts = CheckpointDir::new(path.join("checkpoints"), 1);
-    match ckpts.latest().map_err(|e| TrainError::io(path, e))? {
-        Some((_, p)) => Ok(p),
-        None => Err(TrainError::Checkpoint {
+    match newest_good(&ckpts)? {
+        (Some(p), notes) => Ok((p, notes)),
+        (None, _) => Err(TrainError::Checkpoint {
             path: path.to_path_buf(),
             message: "neither a checkpoint folder (policy.json) nor a run folder with checkpoints/step_*"
                 .into(),
+        }),
+    }
+}
+
+fn unverified_note(dir: &Path) -> String {
+    format!(
+        "{}: no {MANIFEST} (written by an older bridgevla), so its files are not verified",
+        dir.display()
+    )
+}
+
+/// The newest checkpoint of `ckpts` that verifies, with a note for each newer one passed over (and for an
+/// unverified pick). An error when there are checkpoints and none verifies: starting afresh would silently
+/// throw the run away.
+fn newest_good(ckpts: &CheckpointDir) -> Result<(Option<PathBuf>, Vec<String>)> {
+    let Search { found, rejected } = ckpts
+        .latest_verified()
+        .map_err(|e| TrainError::io(ckpts.root(), e))?;
+    let mut notes: Vec<String> = rejected
+        .iter()
+        .map(|r| format!("skipping checkpoint {}: {}", r.path.display(), r.error))
+        .collect();
+    match found {
+        Some((step, dir, verified)) => {
+            if verified == Verified::Unverified {
+                notes.push(unverified_note(&dir));
+            }
+            if !rejected.is_empty() {
+                notes.push(format!(
+                    "using checkpoint {} (step {step}), the newest that verifies",
+                    dir.display()
+                ));
+            }
+            Ok((Some(dir), notes))
+        }
+        None if rejected.is_empty() => Ok((None, notes)),
+        None => Err(TrainError::Checkpoint {
+            path: ckpts.root().to_path_buf(),
+            message: format!(
+                "none of its {} checkpoints verifies ({}); move them away to start afresh",
+                rejected.len(),
+                notes.join("; ")
+            ),
         }),
     }
 }
@@ -151,6 +210,7 @@ pub struct Trainer {
     ckpts: CheckpointDir,
     loader: Option<Loader>,
     vl: Option<VlMixture>,
+    resume_notes: Vec<String>,
 }
 
 fn load_tensors(path: &Path, device: &Device) -> Result<HashMap<String, Tensor>> {
@@ -191,7 +251,11 @@ impl Trainer {
                 recipe.out.display()
             )));
         }
-        let resume_from = if resume { latest.map(|(_, p)| p) } else { None };
+        let (resume_from, resume_notes) = if resume {
+            newest_good(&ckpts)?
+        } else {
+            (None, Vec::new())
+        };
 
         let (bundle, norm_stats, state) =
             match &resume_from {
@@ -261,8 +325,8 @@ impl Trainer {
             _ => (0, 0),
         };
 
-        #[allow(unused_mut)] // mutated only with `nccl`
-        let mut collective = Collective::connect(world, Duration::from_secs(600))?;
+        let mut collective = Collective::connect(world, world.timeout)?;
+        Self::agree_on_step(&mut collective, step)?;
         #[cfg(feature = "nccl")]
         if device.is_cuda() {
             collective.use_nccl(&device)?;
@@ -301,7 +365,35 @@ impl Trainer {
             ckpts,
             loader: None,
             vl: None,
+            resume_notes,
         })
+    }
+
+    /// Every rank must resume from the same step (they read the same `checkpoints/` folder); rank 0's
+    /// step goes to the others, which stop if theirs differs rather than train out of step.
+    fn agree_on_step(collective: &mut Collective, step: u64) -> Result<()> {
+        if collective.world_size() == 1 {
+            return Ok(());
+        }
+        let mut bytes = step.to_le_bytes().to_vec();
+        collective.broadcast_bytes(&mut bytes)?;
+        let root = <[u8; 8]>::try_from(bytes.as_slice())
+            .map(u64::from_le_bytes)
+            .map_err(|_| TrainError::Config(format!("rank 0 sent a step of {} bytes", bytes.len())))?;
+        if root != step {
+            return Err(TrainError::Config(format!(
+                "rank {} starts at step {step} but rank 0 at step {root}: every rank must see the same \
+                 checkpoints folder",
+                collective.rank()
+            )));
+        }
+        Ok(())
+    }
+
+    /// What resuming had to say: checkpoints passed over because they did not verify (naming the folder and
+    /// the file), and the one used instead. Empty for a fresh run or a clean resume.
+    pub fn resume_notes(&self) -> &[String] {
+        &self.resume_notes
     }
 
     /// The policy a fresh run starts from, and the norm stats its init checkpoint carries.
@@ -587,6 +679,7 @@ impl Trainer {
                 self.bundle
                     .save(dir, Some(&self.norm_stats))
                     .map_err(|e| other(&e))?;
+                pause_point(self.step, "files");
                 let named = |ts: Vec<Tensor>| -> HashMap<String, Tensor> {
                     self.opt.params().iter().map(|(n, _)| n.clone()).zip(ts).collect()
                 };

@@ -1,24 +1,43 @@
 //! Two local processes all-reducing their gradients over TCP step exactly like one process with the combined
 //! batch (SPEC §11). The test binary re-runs itself as the two ranks (`BRIDGEVLA_DIST_WORKER` selects the
-//! worker path), each computing the gradient of its half of the batch with the global divisor.
+//! worker path), each computing the gradient of its half of the batch with the global divisor. AdamW barely
+//! notices a gradient off by a constant factor, so the ranks also train with plain SGD and compare gradient
+//! norms: an all-reduce that averaged instead of summed would halve both. The CPU all-reduce's values are
+//! checked directly on three ranks in threads, as is what happens when a rank dies or hangs mid-reduction.
 
 use std::time::Duration;
 
-use bridgevla_train::distributed::{Collective, WorldConfig};
+use bridgevla_train::distributed::{Collective, DistError, TIMEOUT_ENV, WorldConfig};
 use bridgevla_train::optim::{AdamW, AdamWConfig, Grads};
 use candle_core::{Device, Tensor, Var};
+use serde::{Deserialize, Serialize};
 
 mod ranks;
 
 const BATCH: usize = 8;
 const STEPS: usize = 3;
 
+#[derive(Debug, Clone, Copy)]
+enum Update {
+    AdamW,
+    /// θ ← θ − lr·g, no clipping: the step is proportional to the gradient's scale.
+    Sgd,
+}
+
+/// What a run ends with: the weights and the global gradient norm of every step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct Trained {
+    weights: Vec<f32>,
+    grad_norms: Vec<f64>,
+}
+
 /// A small regression model; `rows` selects this rank's samples of the global batch.
-fn train(rows: std::ops::Range<usize>, collective: Option<&mut Collective>) -> Vec<f32> {
+fn train(rows: std::ops::Range<usize>, collective: Option<&mut Collective>, update: Update) -> Trained {
     let dev = Device::Cpu;
     let w = Var::from_tensor(&Tensor::new(&[[0.5f32, -0.3], [0.2, 0.1], [0.0, 0.4]], &dev).unwrap()).unwrap();
     let mut opt = AdamW::new(vec![("w".into(), w.clone())], AdamWConfig::default()).unwrap();
     let mut collective = collective;
+    let mut grad_norms = Vec::new();
     for step in 0..STEPS {
         let x = Tensor::arange(0f32, (BATCH * 3) as f32, &dev)
             .unwrap()
@@ -45,9 +64,21 @@ fn train(rows: std::ops::Range<usize>, collective: Option<&mut Collective>) -> V
             let sum = c.all_reduce_tensor(&g.flatten_all().unwrap()).unwrap();
             grads.0[0] = Some(sum.reshape(g.dims()).unwrap());
         }
-        opt.step(&grads, 0.05).unwrap();
+        grad_norms.push(grads.global_norm().unwrap());
+        match update {
+            Update::AdamW => {
+                opt.step(&grads, 0.05).unwrap();
+            }
+            Update::Sgd => {
+                let g = grads.0[0].as_ref().unwrap();
+                w.set(&(w.as_tensor() - (g * 0.05).unwrap()).unwrap()).unwrap();
+            }
+        }
     }
-    w.as_tensor().flatten_all().unwrap().to_vec1().unwrap()
+    Trained {
+        weights: w.as_tensor().flatten_all().unwrap().to_vec1().unwrap(),
+        grad_norms,
+    }
 }
 
 #[test]
@@ -67,22 +98,173 @@ fn dist_worker() {
     };
     c.broadcast_bytes(&mut id).unwrap();
     assert_eq!(id, (0..128u8).collect::<Vec<_>>());
-    let w = train(world.rank * half..(world.rank + 1) * half, Some(&mut c));
-    std::fs::write(out, serde_json::to_string(&w).unwrap()).unwrap();
+    let rows = world.rank * half..(world.rank + 1) * half;
+    let runs = [
+        train(rows.clone(), Some(&mut c), Update::AdamW),
+        train(rows, Some(&mut c), Update::Sgd),
+    ];
+    std::fs::write(out, serde_json::to_string(&runs).unwrap()).unwrap();
+}
+
+fn assert_close(what: &str, a: &[f32], b: &[f32], tol: f32) {
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(b) {
+        assert!((x - y).abs() < tol, "{what}: {x} vs {y}");
+    }
 }
 
 #[test]
 fn two_processes_match_one_with_the_combined_batch() {
-    let single = train(0..BATCH, None);
+    let single = [
+        train(0..BATCH, None, Update::AdamW),
+        train(0..BATCH, None, Update::Sgd),
+    ];
     let dir = tempfile::tempdir().unwrap();
-    let results: Vec<Vec<f32>> = ranks::run_ranks("dist_worker", "BRIDGEVLA_DIST_WORKER", 2, dir.path())
+    let results: Vec<[Trained; 2]> = ranks::run_ranks("dist_worker", "BRIDGEVLA_DIST_WORKER", 2, dir.path())
         .iter()
         .map(|out| serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap())
         .collect();
     assert_eq!(results[0], results[1], "ranks hold bit-identical weights");
-    for (a, b) in results[0].iter().zip(&single) {
-        assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+    let [adamw, sgd] = &results[0];
+    assert_close("AdamW weights", &adamw.weights, &single[0].weights, 1e-6);
+    // SGD moves each weight by lr·g (about 0.05 here): an averaged gradient would be off by half of that.
+    assert_close("SGD weights", &sgd.weights, &single[1].weights, 1e-6);
+    for (two, one) in [(adamw, &single[0]), (sgd, &single[1])] {
+        for (a, b) in two.grad_norms.iter().zip(&one.grad_norms) {
+            assert!((a - b).abs() < 1e-6 * b, "gradient norm {a} vs {b}");
+        }
     }
+}
+
+/// A free loopback port for a job in threads.
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn world(rank: usize, world_size: usize, port: u16, timeout: Duration) -> WorldConfig {
+    WorldConfig {
+        rank,
+        world_size,
+        local_rank: rank,
+        master_addr: "127.0.0.1".into(),
+        master_port: port,
+        timeout,
+    }
+}
+
+/// Runs `f(rank)` for every rank of a job of `n` ranks in threads, each with its connected collective.
+fn in_threads<T: Send + 'static>(
+    n: usize,
+    timeout: Duration,
+    f: impl Fn(Collective) -> T + Send + Sync + Clone + 'static,
+) -> Vec<T> {
+    let port = free_port();
+    let handles: Vec<_> = (0..n)
+        .map(|r| {
+            let f = f.clone();
+            std::thread::spawn(move || {
+                f(Collective::connect(&world(r, n, port, timeout), Duration::from_secs(20)).unwrap())
+            })
+        })
+        .collect();
+    handles.into_iter().map(|h| h.join().unwrap()).collect()
+}
+
+#[test]
+fn the_cpu_all_reduce_sums_known_vectors_on_three_ranks() {
+    // Rank r holds (r+1)·[1, -2, 0.5, 1000] plus a tiny rank-dependent term.
+    let results = in_threads(3, Duration::from_secs(20), |mut c| {
+        let r = c.rank() as f32;
+        let mut v: Vec<f32> = [1.0, -2.0, 0.5, 1000.0].iter().map(|x| x * (r + 1.0)).collect();
+        v.push(0.25 * r);
+        c.all_reduce_sum(&mut v).unwrap();
+        // A second reduction on the same connections: frames stay in step.
+        let mut w = vec![r; 2];
+        c.all_reduce_sum(&mut w).unwrap();
+        (v, w)
+    });
+    for (v, w) in &results {
+        // The sum, not the mean (which would be a third of this).
+        assert_eq!(v, &vec![6.0, -12.0, 3.0, 6000.0, 0.75]);
+        assert_eq!(w, &vec![3.0, 3.0]);
+    }
+}
+
+#[test]
+fn a_rank_that_exits_mid_all_reduce_is_named_by_every_other_rank() {
+    let results = in_threads(3, Duration::from_secs(20), |mut c| {
+        if c.rank() == 2 {
+            drop(c); // exits before its share arrives
+            return None;
+        }
+        let mut v = vec![1.0f32; 4];
+        Some(c.all_reduce_sum(&mut v).unwrap_err())
+    });
+    let e0 = results[0].as_ref().unwrap();
+    assert!(matches!(e0, DistError::PeerGone { rank: 2, .. }), "{e0}");
+    assert!(e0.to_string().contains("rank 2 closed the connection"), "{e0}");
+    // Rank 1 waits on rank 0, which tells it whom the reduction failed on.
+    let e1 = results[1].as_ref().unwrap();
+    assert!(matches!(e1, DistError::PeerFailed { rank: 2 }), "{e1}");
+}
+
+#[test]
+fn a_rank_that_hangs_is_named_once_the_timeout_passes() {
+    let timeout = Duration::from_millis(300);
+    // Rank 1 stops responding: rank 0 gives up on it.
+    let results = in_threads(2, timeout, |mut c| {
+        if c.rank() == 1 {
+            std::thread::sleep(Duration::from_secs(2));
+            return None;
+        }
+        Some(c.all_reduce_sum(&mut [1.0]).unwrap_err())
+    });
+    let e = results[0].as_ref().unwrap();
+    assert!(matches!(e, DistError::PeerTimeout { rank: 1, .. }), "{e}");
+    assert!(
+        e.to_string()
+            .contains(&format!("rank 1 did not answer within 0.3 s ({TIMEOUT_ENV})")),
+        "{e}"
+    );
+
+    // Rank 0 stops responding: rank 1 gives up on it.
+    let results = in_threads(2, timeout, |mut c| {
+        if c.rank() == 0 {
+            std::thread::sleep(Duration::from_secs(2));
+            return None;
+        }
+        Some(c.all_reduce_sum(&mut [1.0]).unwrap_err())
+    });
+    let e = results[1].as_ref().unwrap();
+    assert!(matches!(e, DistError::PeerTimeout { rank: 0, .. }), "{e}");
+}
+
+#[test]
+fn a_rank_that_never_joins_is_named_at_the_rendezvous() {
+    let port = free_port();
+    let w = world(0, 3, port, Duration::from_secs(20));
+    let joiner = std::thread::spawn(move || {
+        // Only rank 1 shows up; it holds its connection until rank 0 has given up.
+        let c = Collective::connect(
+            &world(1, 3, port, Duration::from_secs(20)),
+            Duration::from_secs(20),
+        );
+        std::thread::sleep(Duration::from_millis(2500));
+        c.is_ok()
+    });
+    let err = match Collective::connect(&w, Duration::from_secs(2)) {
+        Ok(_) => panic!("rank 0 joined a job that lacks rank 2"),
+        Err(e) => e,
+    };
+    assert!(
+        matches!(err, DistError::Missing { ref missing, .. } if missing == &[2]),
+        "{err}"
+    );
+    assert!(joiner.join().unwrap());
 }
 
 #[test]
@@ -116,4 +298,11 @@ fn environment_is_parsed_and_errors_name_the_variable() {
     ]))
     .unwrap_err();
     assert!(err.to_string().starts_with("MASTER_PORT"), "{err}");
+    assert_eq!(w.timeout, bridgevla_train::distributed::DEFAULT_TIMEOUT);
+    let w =
+        WorldConfig::from_vars(vars(&[("WORLD_SIZE", "2"), ("RANK", "1"), (TIMEOUT_ENV, "2.5")])).unwrap();
+    assert_eq!(w.timeout, Duration::from_millis(2500));
+    let err =
+        WorldConfig::from_vars(vars(&[("WORLD_SIZE", "2"), ("RANK", "1"), (TIMEOUT_ENV, "0")])).unwrap_err();
+    assert!(err.to_string().starts_with(TIMEOUT_ENV), "{err}");
 }

@@ -1,5 +1,6 @@
 //! The trainer on `tiny`: the committed recipes chain I → II → III, gradient accumulation equals one large
-//! batch, a NaN in a batch is skipped and counted, binding draws follow their probabilities.
+//! batch, a NaN in a batch is skipped and counted, binding draws follow their probabilities, resuming passes
+//! over checkpoints whose files fail their manifest.
 
 use std::path::{Path, PathBuf};
 
@@ -444,4 +445,89 @@ fn bf16_autocast_keeps_f32_master_weights_and_gradients_close_to_f32() {
     assert!(cosine > 0.99, "gradient cosine bf16 vs f32: {cosine}");
     // The optimizer updated f32 master weights, and the checkpoint holds them.
     assert!(w16.values().all(|t| t.dtype() == candle_core::DType::F32));
+}
+
+/// Cuts a file to half its length (a copy cut short, a disk that filled up).
+fn truncate_half(path: &Path) {
+    let bytes = std::fs::read(path).unwrap();
+    std::fs::write(path, &bytes[..bytes.len() / 2]).unwrap();
+}
+
+#[test]
+fn resume_skips_checkpoints_that_fail_their_manifest_and_says_which() {
+    let d = data();
+    let o = |out: &str| {
+        let extra = [
+            "steps=4".into(),
+            "checkpoint.keep_last=10".into(),
+            FROM_VLM.into(),
+        ];
+        TrainRecipe::load(
+            &recipes().join("stage2_cotrain.toml"),
+            &tiny(&d, out, &[&d.robot], &extra),
+        )
+        .unwrap()
+    };
+    let ckpt = |run: &str, step: u64| d.dir.path().join(run).join(format!("checkpoints/step_{step:09}"));
+    for run in ["clean", "damaged"] {
+        Trainer::new(o(run), &single(), false)
+            .unwrap()
+            .run(&ProgressBar::hidden())
+            .unwrap();
+    }
+    // Steps 4, 3, 2 each lose a different file; step 1 is intact.
+    truncate_half(&ckpt("damaged", 4).join("optimizer.safetensors"));
+    truncate_half(&ckpt("damaged", 3).join("trainer_state.json"));
+    let model = ckpt("damaged", 2).join("model.safetensors");
+    let mut bytes = std::fs::read(&model).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 0x10; // a flipped bit in the last weight: same size, wrong checksum
+    std::fs::write(&model, &bytes).unwrap();
+
+    // Loading a damaged checkpoint by name fails, naming the file and what is wrong with it.
+    let err = resolve_checkpoint(&ckpt("damaged", 2)).unwrap_err().to_string();
+    assert!(err.contains("step_000000002/model.safetensors: CRC-32"), "{err}");
+    assert!(err.contains("(corrupt)"), "{err}");
+
+    let mut t = Trainer::new(o("damaged"), &single(), true).unwrap();
+    assert_eq!(t.step(), 1, "resumed from the newest checkpoint that verifies");
+    let notes = t.resume_notes().join("\n");
+    for (step, file, what) in [
+        (4, "optimizer.safetensors", "truncated"),
+        (3, "trainer_state.json", "truncated"),
+        (2, "model.safetensors", "corrupt"),
+    ] {
+        let line = notes
+            .lines()
+            .find(|l| l.contains(&format!("step_{step:09}/{file}")))
+            .unwrap_or_else(|| panic!("no note on step {step}'s {file}:\n{notes}"));
+        assert!(line.starts_with("skipping checkpoint"), "{line}");
+        assert!(line.contains(what), "{line}");
+    }
+    assert!(
+        notes.contains("using checkpoint") && notes.contains("step 1"),
+        "{notes}"
+    );
+    // Training on from step 1 rewrites steps 2-4 and ends with the clean run's bytes.
+    t.run(&ProgressBar::hidden()).unwrap();
+    for step in 2..=4 {
+        for f in ["model.safetensors", "optimizer.safetensors", "trainer_state.json"] {
+            assert!(
+                std::fs::read(ckpt("clean", step).join(f)).unwrap()
+                    == std::fs::read(ckpt("damaged", step).join(f)).unwrap(),
+                "step {step}'s {f} differs from the uninterrupted run's"
+            );
+        }
+    }
+
+    // When nothing verifies, resuming stops rather than starting the run afresh.
+    truncate_half(&ckpt("damaged", 1).join("model.safetensors"));
+    for step in 2..=4 {
+        truncate_half(&ckpt("damaged", step).join("model.safetensors"));
+    }
+    let err = Trainer::new(o("damaged"), &single(), true)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("none of its 4 checkpoints verifies"), "{err}");
 }
