@@ -241,16 +241,19 @@ fn sigkill_inside_saves_and_at_random_moments_resumes_to_the_same_bytes() {
     let kept: Vec<u64> = checkpoints(&b).iter().map(|c| c.0).collect();
     assert_eq!(kept, [5, 10, 15], "the kill before pruning left step 5");
     // Then kills at moments drawn from a seeded generator, wherever they land.
-    let mut killed = 0;
+    let mut killed = Vec::new();
     for delay in kill_delays(21, 3) {
         let mut c = train(&args(&b));
         c.arg("--resume").stdout(Stdio::null()).stderr(Stdio::null());
         let mut child = c.spawn().unwrap();
         if kill_after(&mut child, delay) {
-            killed += 1;
             assert_all_verify(&b, &format!("a kill after {delay:?}"));
+            killed.push((delay, checkpoints(&b).last().map(|c| c.0)));
         }
     }
+    // Where the kills landed depends on the machine's speed; the test holds wherever that is.
+    eprintln!("killed at a random moment (delay, newest checkpoint left): {killed:?}");
+    let killed = killed.len();
     let mut c = train(&args(&b));
     c.arg("--resume");
     ok(&mut c);

@@ -283,9 +283,56 @@ fn a_run_folder_with_checkpoints_needs_resume() {
         .to_string();
     assert!(err.contains("--resume"), "{err}");
     // Resuming a finished run does nothing more and keeps its step.
-    let mut t = Trainer::new(r, &single(), true).unwrap();
+    let mut t = Trainer::new(r.clone(), &single(), true).unwrap();
     assert_eq!(t.step(), 1);
+    assert!(t.resume_notes().is_empty(), "{:?}", t.resume_notes());
     assert_eq!(t.run(&ProgressBar::hidden()).unwrap().steps, 0);
+
+    // A checkpoint from before manifests is still resumed from, with a note that it is unverified.
+    let ckpt = resolve_checkpoint(&r.out).unwrap();
+    std::fs::remove_file(ckpt.join("manifest.json")).unwrap();
+    let t = Trainer::new(r, &single(), true).unwrap();
+    assert_eq!(t.step(), 1);
+    let notes = t.resume_notes().join("\n");
+    assert!(
+        notes.contains("step_000000001: no manifest.json") && notes.contains("not verified"),
+        "{notes}"
+    );
+}
+
+#[test]
+fn ranks_that_would_resume_from_different_steps_refuse_to_train() {
+    let d = data();
+    let recipe = |out: &str| {
+        let o = tiny(&d, out, &[&d.robot], &["steps=1".into(), FROM_VLM.into()]);
+        TrainRecipe::load(&recipes().join("stage2_cotrain.toml"), &o).unwrap()
+    };
+    // Rank 0's folder has a step-1 checkpoint; rank 1 sees an empty one (not the same folder).
+    Trainer::new(recipe("r0"), &single(), false)
+        .unwrap()
+        .run(&ProgressBar::hidden())
+        .unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let world = move |rank: usize| WorldConfig {
+        rank,
+        world_size: 2,
+        local_rank: 0,
+        master_addr: "127.0.0.1".into(),
+        master_port: port,
+        timeout: std::time::Duration::from_secs(60),
+    };
+    let (r0, r1) = (recipe("r0"), recipe("r1"));
+    let rank0 = std::thread::spawn(move || Trainer::new(r0, &world(0), true).map(|t| t.step()));
+    let err = Trainer::new(r1, &world(1), true).err().unwrap().to_string();
+    assert_eq!(rank0.join().unwrap().unwrap(), 1);
+    assert!(
+        err.contains("rank 1 starts at step 0 but rank 0 at step 1"),
+        "{err}"
+    );
 }
 
 #[test]
