@@ -420,3 +420,41 @@ fn two_ranks_killed_or_hung_stop_naming_the_rank_and_resume_to_the_same_bytes() 
     both_ranks(&args, true);
     assert_same_bytes(&a, &b, steps, "two-rank kills and a hang");
 }
+
+#[test]
+fn a_damaged_checkpoint_is_named_by_the_commands_that_load_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let ckpt = dir.path().join("init");
+    ok(bin().args(["init", "--preset", "tiny", "--out"]).arg(&ckpt));
+    assert!(
+        matches!(verify(&ckpt), Ok(Verified::Manifest { .. })),
+        "init seals its folder"
+    );
+    // A copy cut short.
+    let model = ckpt.join("model.safetensors");
+    let bytes = std::fs::read(&model).unwrap();
+    std::fs::write(&model, &bytes[..bytes.len() - 1000]).unwrap();
+    let said = format!(
+        "{}: {} bytes, the manifest says {} (truncated or cut short)",
+        model.display(),
+        bytes.len() - 1000,
+        bytes.len()
+    );
+    let data = Data {
+        robot: robot_data(dir.path()),
+        vl: None,
+    };
+    let mut args = overrides(&data, &dir.path().join("run"), 1, 2);
+    args.push(format!("init.checkpoint={:?}", ckpt.display().to_string()));
+    let mut serve = bin();
+    serve.args(["serve", "--port", "0", "--checkpoint"]).arg(&ckpt);
+    for mut cmd in [train(&args), serve] {
+        let out = cmd.output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            // Said once: the error chain does not repeat it.
+            !out.status.success() && stderr.matches(&said).count() == 1,
+            "{cmd:?}:\n{stderr}"
+        );
+    }
+}

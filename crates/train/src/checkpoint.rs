@@ -158,6 +158,13 @@ fn files_under(dir: &Path, rel: &str, out: &mut Vec<String>) -> io::Result<()> {
     Ok(())
 }
 
+/// Seals a checkpoint folder written outside [`CheckpointDir::save`] (`bridgevla init`): fsyncs its files,
+/// then writes and fsyncs the manifest of every file in it, so that loading can [`verify`] it.
+pub fn seal(dir: &Path) -> io::Result<()> {
+    fsync_tree(dir)?;
+    write_manifest(dir)
+}
+
 /// Writes the manifest of every file in `dir` and fsyncs it.
 fn write_manifest(dir: &Path) -> io::Result<()> {
     let mut names = Vec::new();

@@ -17,9 +17,10 @@ pub enum TrainError {
     Config(String),
     #[error("checkpoint {}: {message}", path.display())]
     Checkpoint { path: PathBuf, message: String },
-    /// A checkpoint file that does not match the folder's manifest (the error names the file).
+    /// A checkpoint file that does not match the folder's manifest (the error names the file). Not a
+    /// `source`: the message already says it all, and `{:#}` would print it twice.
     #[error("checkpoint {0}")]
-    Verify(#[from] CheckpointError),
+    Verify(CheckpointError),
     #[error(
         "{count} steps had a non-finite loss or gradient (the last at step {step}); stopping (max_nonfinite = {max})"
     )]
@@ -34,6 +35,12 @@ pub enum TrainError {
     Candle(#[from] candle_core::Error),
     #[error(transparent)]
     Dist(#[from] DistError),
+}
+
+impl From<CheckpointError> for TrainError {
+    fn from(e: CheckpointError) -> Self {
+        TrainError::Verify(e)
+    }
 }
 
 impl TrainError {

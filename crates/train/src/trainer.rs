@@ -82,7 +82,7 @@ pub fn resolve_checkpoint_noting(path: &Path) -> Result<(PathBuf, Vec<String>)> 
 
 fn unverified_note(dir: &Path) -> String {
     format!(
-        "{}: no {MANIFEST} (written by an older bridgevla), so its files are not verified",
+        "{}: no {MANIFEST} (written by an older bridgevla, or by hand), so its files are not verified",
         dir.display()
     )
 }

@@ -17,6 +17,8 @@ pub fn run(a: InitArgs) -> anyhow::Result<ExitCode> {
     bundle
         .save(&a.out, None)
         .with_context(|| format!("writing {}", a.out.display()))?;
+    // The manifest that `train`, `eval` and `serve` verify the folder against before loading it.
+    bridgevla_train::checkpoint::seal(&a.out).with_context(|| format!("sealing {}", a.out.display()))?;
     let params: usize = bundle
         .varmap
         .all_vars()
