@@ -174,11 +174,12 @@ fn kill_after(child: &mut Child, delay: Duration) -> bool {
     true
 }
 
-/// Kill delays drawn from a seeded generator: moments spread over a run of a second or two.
-fn kill_delays(seed: u64, n: usize) -> Vec<Duration> {
+/// Kill delays drawn from a seeded generator: moments spread over 10–90 % of `span` (how long an
+/// uninterrupted run took on this machine, so that the kills land inside runs on fast and slow machines).
+fn kill_delays(seed: u64, n: usize, span: Duration) -> Vec<Duration> {
     let mut rng = CounterRng::from_seed(seed);
     (0..n)
-        .map(|_| Duration::from_millis(300 + rng.next_u64() % 1500))
+        .map(|_| span.mul_f64(0.1 + 0.8 * (rng.next_u64() % 1000) as f64 / 1000.0))
         .collect()
 }
 
@@ -223,7 +224,9 @@ fn sigkill_inside_saves_and_at_random_moments_resumes_to_the_same_bytes() {
         o.push("checkpoint.keep_last=2".into());
         o
     };
+    let started = Instant::now();
     ok(&mut train(&args(&a)));
+    let span = started.elapsed();
 
     // A kill in each phase of a save (the hook stops the run there), each run resuming the last one.
     for pause in ["5:files", "10:manifest", "15:rename", "15:prune"] {
@@ -240,28 +243,33 @@ fn sigkill_inside_saves_and_at_random_moments_resumes_to_the_same_bytes() {
     }
     let kept: Vec<u64> = checkpoints(&b).iter().map(|c| c.0).collect();
     assert_eq!(kept, [5, 10, 15], "the kill before pruning left step 5");
-    // Then kills at moments drawn from a seeded generator, wherever they land.
+    let mut c = train(&args(&b));
+    c.arg("--resume");
+    ok(&mut c);
+    assert_same_bytes(&a, &b, steps, "kills inside each phase of a save");
+
+    // Another run killed at moments drawn from a seeded generator, wherever they land.
+    let r = dir.path().join("r");
     let mut killed = Vec::new();
-    for delay in kill_delays(21, 3) {
-        let mut c = train(&args(&b));
+    for delay in kill_delays(21, 4, span) {
+        let mut c = train(&args(&r));
         c.arg("--resume").stdout(Stdio::null()).stderr(Stdio::null());
         let mut child = c.spawn().unwrap();
         if kill_after(&mut child, delay) {
-            assert_all_verify(&b, &format!("a kill after {delay:?}"));
-            killed.push((delay, checkpoints(&b).last().map(|c| c.0)));
+            assert_all_verify(&r, &format!("a kill after {delay:?}"));
+            killed.push((delay, checkpoints(&r).last().map(|c| c.0)));
         }
     }
-    // Where the kills landed depends on the machine's speed; the test holds wherever that is.
-    eprintln!("killed at a random moment (delay, newest checkpoint left): {killed:?}");
-    let killed = killed.len();
-    let mut c = train(&args(&b));
+    // Where the kills land depends on the machine's speed; the test holds wherever that is.
+    eprintln!("killed at random moments (delay, newest checkpoint left): {killed:?}");
+    let mut c = train(&args(&r));
     c.arg("--resume");
     ok(&mut c);
     assert_same_bytes(
         &a,
-        &b,
+        &r,
         steps,
-        &format!("4 kills inside saves and {killed} at random moments"),
+        &format!("{} kills at random moments", killed.len()),
     );
 }
 
@@ -359,7 +367,9 @@ fn two_ranks_killed_or_hung_stop_naming_the_rank_and_resume_to_the_same_bytes() 
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
     // A short timeout so that the hung rank is given up on quickly (tiny steps take milliseconds).
     let timeout = "8";
+    let started = Instant::now();
     both_ranks(&overrides(&data, &a, steps, 4), false);
+    let span = started.elapsed();
     let args = overrides(&data, &b, steps, 4);
 
     // Rank 0 is killed inside a save: rank 1, waiting in the next all-reduce, stops naming rank 0.
@@ -406,12 +416,21 @@ fn two_ranks_killed_or_hung_stop_naming_the_rank_and_resume_to_the_same_bytes() 
     assert_all_verify(&b, "a hung rank 1");
 
     // Rank 0 killed at a moment drawn from a seeded generator, wherever it lands.
-    for delay in kill_delays(7, 1) {
+    // The resumed run starts halfway (step 10 of 20): moments over the first half of a full run's time.
+    for delay in kill_delays(7, 1, span / 2) {
         let port = free_port();
         let (mut r0, r1) = (spawn(0, port), spawn(1, port));
         if kill_after(&mut r0, delay) {
             let (success, stderr) = finish(r1);
-            assert!(success || stderr.contains("rank 0"), "{stderr}");
+            // Killed before the rendezvous, rank 1 finds no rank 0 to connect to.
+            assert!(
+                success || stderr.contains("rank 0") || stderr.contains("rendezvous"),
+                "{stderr}"
+            );
+            eprintln!(
+                "rank 0 killed after {delay:?}: rank 1 said {:?}",
+                stderr.lines().last()
+            );
             assert_all_verify(&b, &format!("a kill of rank 0 after {delay:?}"));
         } else {
             finish(r1);

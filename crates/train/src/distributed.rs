@@ -51,13 +51,14 @@ pub enum DistError {
         rank: usize,
         secs: f64,
     },
-    #[error("{op}: rank {rank} closed the connection (it exited or crashed): {source}")]
+    // The I/O error is the `source`, which `{:#}` prints after the message: not repeated in it.
+    #[error("{op}: rank {rank} closed the connection (it exited or crashed)")]
     PeerGone {
         op: &'static str,
         rank: usize,
         source: io::Error,
     },
-    #[error("{op}: with rank {rank}: {source}")]
+    #[error("{op}: I/O with rank {rank} failed")]
     PeerIo {
         op: &'static str,
         rank: usize,
@@ -290,7 +291,7 @@ impl Collective {
             let mut by_rank: Vec<Option<TcpStream>> = (0..world.world_size).map(|_| None).collect();
             let mut joined = 1;
             while joined < world.world_size {
-                let s = match listener.accept() {
+                let mut s = match listener.accept() {
                     Ok((s, _)) => with_timeouts(s, world.timeout)?,
                     Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
                         if Instant::now() >= deadline {
@@ -305,7 +306,6 @@ impl Collective {
                     }
                     Err(e) => return Err(DistError::Io(e)),
                 };
-                let mut s = s;
                 let r = read_u64(&mut s)? as usize;
                 if r == 0 || r >= world.world_size || by_rank[r].is_some() {
                     return Err(DistError::Io(io::Error::other(format!(
