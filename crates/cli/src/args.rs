@@ -285,6 +285,16 @@ pub struct ServeArgs {
     pub host: String,
     #[arg(long, default_value_t = 8000)]
     pub port: u16,
+    /// Websocket connections served at once (each has at most one request queued); one more gets a text
+    /// error frame and close 1013 (try again later).
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_connections: u64,
+    /// Requests in one forward pass (requests waiting for the model are batched together).
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_batch: u64,
+    /// On SIGTERM or SIGINT, seconds to wait for the requests in flight before exiting anyway (exit 1).
+    #[arg(long, default_value_t = 30.0)]
+    pub drain_timeout_s: f64,
 }
 
 #[derive(Debug, Args)]
@@ -392,9 +402,20 @@ pub enum BenchCommand {
 
 #[derive(Debug, Args)]
 pub struct BenchServeArgs {
-    /// Model preset served with random weights.
+    /// Model preset served with random weights (ignored with `--checkpoint`).
     #[arg(long, default_value = "tiny")]
     pub preset: String,
+    /// Serve this policy checkpoint (e.g. from `bridgevla init --preset sim-s`, or a training run folder)
+    /// instead of random `--preset` weights.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// The model runs send real-time chunking requests: after each reply a client executes half the
+    /// chunk and sends the rest as `prev_actions` with `delay` = k/4.
+    #[arg(long)]
+    pub rtc: bool,
+    /// Measure only the model behind our server (skip the cheap-policy and Python comparisons).
+    #[arg(long)]
+    pub model_only: bool,
     /// Timed requests per run.
     #[arg(long, default_value_t = 200)]
     pub requests: usize,

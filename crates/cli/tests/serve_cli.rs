@@ -1,9 +1,11 @@
 //! `bridgevla serve` + `bridgevla client --replay` end to end: a random `tiny` checkpoint from `bridgevla
 //! init`, a small robot dataset written with the data crate's LeRobot writer, the server as its own
 //! process on a free loopback port, and the replay's JSON line (request count, horizon, latency
-//! percentiles, action error over every valid step). A missing episode is a clear error. `bench serve`
-//! prints its JSON line (structure only: timings are never asserted), with the Python server where
-//! `BRIDGEVLA_PYTHON` has openpi-client.
+//! percentiles, action error over every valid step). A missing episode is a clear error. SIGTERM lets the
+//! requests in flight finish (each answered, then close 1001) and the server exits 0. `bench serve` prints
+//! its JSON line (structure only: timings are never asserted), with the Python server where
+//! `BRIDGEVLA_PYTHON` has openpi-client, and drives a checkpoint with 16 real-time-chunking clients
+//! without a failed request.
 
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
@@ -77,19 +79,9 @@ fn healthy(port: u16) -> bool {
 fn client_replays_an_episode_against_bridgevla_serve() {
     let tmp = tempfile::tempdir().unwrap();
     let (ckpt, data) = (tmp.path().join("ckpt"), tmp.path().join("data"));
-    let out = bridgevla()
-        .args(["init", "--preset", "tiny", "--out", ckpt.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    init_tiny(&ckpt);
     write_dataset(&data);
-
-    // A free port: bind one, release it, hand it to the server.
-    let port = TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let port = free_port();
     let _server = Server(
         bridgevla()
             .args(["serve", "--checkpoint", ckpt.to_str().unwrap()])
@@ -147,6 +139,173 @@ fn client_replays_an_episode_against_bridgevla_serve() {
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && stderr.contains("episode 3"), "{stderr}");
+}
+
+/// A fresh random `tiny` checkpoint from `bridgevla init`.
+fn init_tiny(dir: &Path) {
+    let out = bridgevla()
+        .args(["init", "--preset", "tiny", "--out", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// A free port: bind one, release it, hand it to the server.
+fn free_port() -> u16 {
+    TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[test]
+fn sigterm_answers_the_requests_in_flight_then_exits_0() {
+    use bridgevla_serve::wire;
+    use bridgevla_serve::{ImageU8, Observation, Reply};
+    use tungstenite::Message;
+
+    let tmp = tempfile::tempdir().unwrap();
+    let ckpt = tmp.path().join("ckpt");
+    init_tiny(&ckpt);
+    let port = free_port();
+    let mut server = Server(
+        bridgevla()
+            .args(["serve", "--checkpoint", ckpt.to_str().unwrap()])
+            .args(["--host", "127.0.0.1", "--port", &port.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !healthy(port) {
+        assert!(Instant::now() < deadline, "the server never became healthy");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let request = |i: u8| {
+        let obs = Observation {
+            head: ImageU8 {
+                height: 24,
+                width: 32,
+                data: vec![i; 24 * 32 * 3],
+            },
+            left_wrist: None,
+            right_wrist: None,
+            prompt: format!("put the block into the bowl {i}"),
+            eef_pose: None,
+            gripper: None,
+            return_wrist3d: false,
+            prev_actions: None,
+            delay: 0,
+            inpaint: Default::default(),
+        };
+        Message::Binary(wire::encode(&obs.to_request()).unwrap().into())
+    };
+    let read_reply = |ws: &mut tungstenite::WebSocket<_>| match ws.read().expect("a reply") {
+        Message::Binary(b) => Reply::from_value(&wire::decode(&b).unwrap()).expect("a reply"),
+        other => panic!("expected a reply, got {other:?}"),
+    };
+    // Each client sends two requests back to back. Once the first is answered, the second is at the
+    // server (in the model, or read and queued, or in the socket when the drain looks): SIGTERM then must
+    // still answer it.
+    let url = format!("ws://127.0.0.1:{port}");
+    let mut clients: Vec<_> = (0..4u8)
+        .map(|c| {
+            let (mut ws, _) = tungstenite::connect(&url).unwrap();
+            let _metadata = ws.read().unwrap();
+            ws.send(request(2 * c)).unwrap();
+            ws.send(request(2 * c + 1)).unwrap();
+            ws
+        })
+        .collect();
+    for ws in &mut clients {
+        assert_eq!(read_reply(ws).horizon, 4);
+    }
+    let pid = server.0.id().to_string();
+    let killed = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+    assert!(killed.success());
+    for ws in &mut clients {
+        let second = read_reply(ws);
+        assert_eq!((second.horizon, second.actions.len()), (4, 4 * 14));
+        match ws.read() {
+            Ok(Message::Close(Some(c))) => assert_eq!(u16::from(c.code), 1001, "{c:?}"),
+            other => panic!("expected close 1001 after the last reply, got {other:?}"),
+        }
+    }
+    let deadline = Instant::now() + Duration::from_secs(120);
+    let status = loop {
+        if let Some(status) = server.0.try_wait().unwrap() {
+            break status;
+        }
+        assert!(Instant::now() < deadline, "the server did not exit after SIGTERM");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let mut stderr = String::new();
+    server
+        .0
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut stderr)
+        .unwrap();
+    assert_eq!(status.code(), Some(0), "{stderr}");
+    assert!(
+        stderr.contains("SIGTERM: draining") && stderr.contains("all answered"),
+        "{stderr}"
+    );
+    assert!(
+        TcpStream::connect(("127.0.0.1", port)).is_err(),
+        "still listening"
+    );
+}
+
+#[test]
+fn bench_serve_drives_a_checkpoint_with_16_real_time_chunking_clients() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ckpt = tmp.path().join("ckpt");
+    init_tiny(&ckpt);
+    let out = bridgevla()
+        .args(["bench", "serve", "--checkpoint", ckpt.to_str().unwrap(), "--rtc"])
+        .args(["--clients", "16", "--requests", "32", "--model-only"])
+        .args(["--image-size", "32", "--views", "2", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let v: Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    assert_eq!(v["preset"], "tiny", "{v}");
+    assert_eq!(v["failed_requests"], 0, "{v}");
+    // k = 4: two steps executed between requests, delay 1.
+    assert_eq!(v["rtc"]["execute"], 2, "{v}");
+    assert_eq!(v["rtc"]["delay"], 1, "{v}");
+    assert!(v["cpu"].is_string() && v["kernels"].is_string(), "{v}");
+    for (run, clients) in [("sequential", 1), ("concurrent", 16)] {
+        let r = &v["bridgevla_model"][run];
+        assert_eq!(r["requests"], 32, "{run}: {r}");
+        assert_eq!(r["clients"], clients);
+        assert_eq!(r["failed"], 0);
+        // Every request after a client's first carries the remainder, and its delayed row came back.
+        assert_eq!(r["rtc_requests"], 32 - clients, "{run}: {r}");
+        assert_eq!(r["rtc_pinned_mismatches"], 0, "{run}: {r}");
+    }
+    let c = &v["concurrent"];
+    assert_eq!(
+        (c["clients"].as_u64(), c["failed"].as_u64()),
+        (Some(16), Some(0)),
+        "{c}"
+    );
+    for key in ["infer_ms", "round_trip_ms"] {
+        let (p50, p99) = (
+            c[format!("{key}_p50")].as_f64().unwrap(),
+            c[format!("{key}_p99")].as_f64().unwrap(),
+        );
+        assert!(p50.is_finite() && p50 > 0.0 && p50 <= p99, "{key}: {c}");
+    }
+    assert!(
+        v.get("bridgevla_cheap").is_none(),
+        "--model-only ran the comparison"
+    );
 }
 
 #[test]

@@ -9,6 +9,12 @@
 //! The observation is deterministic: `views` views of `size × size` RGB, a short prompt and both
 //! end-effector poses, so that the reply carries absolute targets as a robot's would.
 //!
+//! With [`RtcLoad`], each client runs real-time chunking as a robot would: after each reply it "executes"
+//! `execute` steps (its poses become those targets), and its next request carries the rest of the chunk
+//! re-expressed in the new end-effector frame as `prev_actions`, with `delay`; the first `delay` rows of
+//! each reply must come back exactly (counted in [`LoadReport::rtc_pinned_mismatches`]). A failed request
+//! is counted, not fatal: that client stops and the run goes on.
+//!
 //! ```
 //! use bridgevla_serve::bench::bench_observation;
 //! let obs = bench_observation(8, 2);
@@ -18,11 +24,12 @@
 
 use std::time::{Duration, Instant};
 
-use bridgevla_actions::Pose;
+use bridgevla_actions::{Pose, execute_eef6d};
 use bridgevla_model::policy::InpaintMask;
 use serde::Serialize;
 
-use crate::client::{ClientError, PolicyClient};
+use crate::client::{ClientError, PolicyClient, Reply};
+use crate::execution::reexpress_remainder;
 use crate::protocol::PolicyOutput;
 use crate::protocol::{ImageU8, Observation};
 use crate::replay::Percentiles;
@@ -36,13 +43,43 @@ pub struct LoadConfig {
     pub clients: usize,
     /// Untimed requests per client first (connection, allocator and model warm-up).
     pub warmup: usize,
+    /// Real-time chunking requests (`prev_actions` + `delay`) after each client's first reply.
+    pub rtc: Option<RtcLoad>,
+}
+
+/// A client's real-time chunking loop: steps executed between requests, and the delay it announces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct RtcLoad {
+    /// Steps of each chunk executed before the next request (clamped to 1..k−1).
+    pub execute: usize,
+    /// `delay` of each request (clamped to the remainder's rows).
+    pub delay: usize,
+}
+
+impl RtcLoad {
+    /// The default for horizon k: half the chunk executed, a quarter of it as delay (at least 1).
+    pub fn for_horizon(k: usize) -> RtcLoad {
+        RtcLoad {
+            execute: (k / 2).max(1),
+            delay: (k / 4).max(1),
+        }
+    }
 }
 
 /// Latencies of one load run, milliseconds, and the throughput over its wall time.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct LoadReport {
+    /// Requests answered.
     pub requests: usize,
     pub clients: usize,
+    /// Requests that got an error (or no reply); each stops its client.
+    pub failed: usize,
+    /// The first failure's message.
+    pub first_error: Option<String>,
+    /// Answered requests that carried `prev_actions`.
+    pub rtc_requests: usize,
+    /// Of those, replies whose first `delay` rows differ from the `prev_actions` sent (should be 0).
+    pub rtc_pinned_mismatches: usize,
     pub round_trip_ms: Option<Percentiles>,
     pub infer_ms: Option<Percentiles>,
     pub overhead_ms: Option<Percentiles>,
@@ -75,6 +112,101 @@ pub fn bench_observation(size: usize, views: usize) -> Observation {
     }
 }
 
+/// The request after `reply` in a real-time-chunking loop that sent `sent`: `rtc.execute` steps executed
+/// (the poses move to their targets when `sent` had poses), the rest as `prev_actions` in the new frame.
+/// `None` when the chunk has a single step (nothing remains).
+pub fn next_rtc_request(
+    sent: &Observation,
+    reply: &Reply,
+    rtc: RtcLoad,
+) -> Result<Option<Observation>, ClientError> {
+    let k = reply.horizon;
+    let cols = crate::protocol::ACTION_COLUMNS.len();
+    if k < 2 || reply.actions.len() != k * cols {
+        return Ok(None);
+    }
+    let executed = rtc.execute.clamp(1, k - 1);
+    let rest = &reply.actions[executed * cols..];
+    let delay = rtc.delay.min(k - executed);
+    let bad = |e: bridgevla_actions::ActionError| ClientError::Server(format!("reply's eef6d: {e}"));
+    let (prev, poses) = match &sent.eef_pose {
+        Some([l, r]) => {
+            let chunk: Vec<f64> = reply.eef6d.iter().map(|&v| v as f64).collect();
+            let targets = execute_eef6d([l, r], &chunk).map_err(bad)?;
+            let [nl, nr] = targets[executed - 1];
+            let prev = reexpress_remainder(rest, [l, r], [&nl, &nr]).map_err(bad)?;
+            (prev, Some([nl, nr]))
+        }
+        None => (rest.to_vec(), None),
+    };
+    Ok(Some(Observation {
+        eef_pose: poses,
+        prev_actions: Some(prev),
+        delay,
+        ..sent.clone()
+    }))
+}
+
+/// Whether the first `delay` rows of `reply.actions` are the `prev_actions` that `sent` carried.
+fn pinned_rows_match(sent: &Observation, reply: &Reply) -> bool {
+    let Some(prev) = &sent.prev_actions else {
+        return true;
+    };
+    let n = sent.delay * crate::protocol::ACTION_COLUMNS.len();
+    reply.actions.len() >= n
+        && prev.len() >= n
+        && reply.actions[..n]
+            .iter()
+            .zip(&prev[..n])
+            .all(|(&got, &want)| (got - want).abs() <= 1e-4 * want.abs().max(1.0))
+}
+
+/// One client's timed requests: (round trip, infer) per answered request, RTC counts, and its failure.
+#[derive(Default)]
+struct ClientRun {
+    samples: Vec<(f64, f64)>,
+    rtc_requests: usize,
+    rtc_mismatches: usize,
+    error: Option<String>,
+}
+
+fn run_client(
+    client: &mut PolicyClient,
+    obs: &Observation,
+    requests: usize,
+    rtc: Option<RtcLoad>,
+) -> ClientRun {
+    let mut run = ClientRun::default();
+    let mut request = obs.clone();
+    for _ in 0..requests {
+        let t = Instant::now();
+        let reply = match client.infer(&request) {
+            Ok(r) => r,
+            Err(e) => {
+                run.error = Some(e.to_string());
+                break;
+            }
+        };
+        run.samples
+            .push((t.elapsed().as_secs_f64() * 1e3, reply.infer_ms));
+        if request.prev_actions.is_some() {
+            run.rtc_requests += 1;
+            run.rtc_mismatches += usize::from(!pinned_rows_match(&request, &reply));
+        }
+        if let Some(rtc) = rtc {
+            match next_rtc_request(&request, &reply, rtc) {
+                Ok(Some(next)) => request = next,
+                Ok(None) => {}
+                Err(e) => {
+                    run.error = Some(e.to_string());
+                    break;
+                }
+            }
+        }
+    }
+    run
+}
+
 /// Drives the server at `url` with `obs` and reports latencies and requests/s.
 pub fn drive(url: &str, obs: &Observation, cfg: LoadConfig) -> Result<LoadReport, ClientError> {
     let clients = cfg.clients.max(1);
@@ -90,37 +222,40 @@ pub fn drive(url: &str, obs: &Observation, cfg: LoadConfig) -> Result<LoadReport
         })
         .collect::<Result<Vec<_>, ClientError>>()?;
     let start = Instant::now();
-    let samples: Vec<Vec<(f64, f64)>> = std::thread::scope(|s| {
+    let runs: Vec<ClientRun> = std::thread::scope(|s| {
         let handles: Vec<_> = connected
             .iter_mut()
-            .map(|client| {
-                s.spawn(move || -> Result<Vec<(f64, f64)>, ClientError> {
-                    let mut out = Vec::with_capacity(per_client);
-                    for _ in 0..per_client {
-                        let t = Instant::now();
-                        let reply = client.infer(obs)?;
-                        out.push((t.elapsed().as_secs_f64() * 1e3, reply.infer_ms));
-                    }
-                    Ok(out)
-                })
-            })
+            .map(|client| s.spawn(move || run_client(client, obs, per_client, cfg.rtc)))
             .collect();
         handles
             .into_iter()
-            .map(|h| h.join().unwrap_or(Err(ClientError::Closed)))
-            .collect::<Result<Vec<_>, _>>()
-    })?;
+            .map(|h| {
+                h.join().unwrap_or_else(|_| ClientRun {
+                    error: Some("the client thread panicked".into()),
+                    ..ClientRun::default()
+                })
+            })
+            .collect()
+    });
     let wall = start.elapsed().as_secs_f64();
     for c in connected {
         c.close();
     }
-    let all: Vec<(f64, f64)> = samples.into_iter().flatten().collect();
+    let failed = runs.iter().filter(|r| r.error.is_some()).count();
+    let first_error = runs.iter().find_map(|r| r.error.clone());
+    let rtc_requests = runs.iter().map(|r| r.rtc_requests).sum();
+    let rtc_pinned_mismatches = runs.iter().map(|r| r.rtc_mismatches).sum();
+    let all: Vec<(f64, f64)> = runs.into_iter().flat_map(|r| r.samples).collect();
     let rt: Vec<f64> = all.iter().map(|s| s.0).collect();
     let infer: Vec<f64> = all.iter().map(|s| s.1).collect();
     let overhead: Vec<f64> = all.iter().map(|s| s.0 - s.1).collect();
     Ok(LoadReport {
         requests: all.len(),
         clients,
+        failed,
+        first_error,
+        rtc_requests,
+        rtc_pinned_mismatches,
         round_trip_ms: Percentiles::of(&rt),
         infer_ms: Percentiles::of(&infer),
         overhead_ms: Percentiles::of(&overhead),

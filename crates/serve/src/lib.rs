@@ -6,8 +6,9 @@
 //! Brief overview:
 //! - [`wire`] — msgpack frames with openpi's numpy-array encoding.
 //! - [`protocol`] — the request ([`Observation`]) and reply layouts, with validation that names the bad key.
-//! - [`server`] — the websocket server with `/healthz`, request batching across clients and error frames
-//!   (text + close 1011); any [`Policy`] plugs in.
+//! - [`server`] — the websocket server with `/healthz`, request batching across clients, error frames
+//!   (text + close 1011), a connection limit and a graceful drain; any [`Policy`] plugs in.
+//! - [`signals`] — SIGTERM / SIGINT caught, so that `bridgevla serve` drains and exits 0.
 //! - [`model_policy`] — a trained checkpoint as the server's [`Policy`] ([`ModelPolicy`]).
 //! - [`client`] — a blocking client ([`PolicyClient`]).
 //! - [`replay`] — a recorded episode replayed against a server: latency percentiles and action error
@@ -24,6 +25,7 @@ pub mod model_policy;
 pub mod protocol;
 pub mod replay;
 pub mod server;
+pub mod signals;
 pub mod wire;
 
 pub use client::{ClientError, PolicyClient, Reply};
@@ -31,4 +33,5 @@ pub use execution::{TemporalEnsemble, reexpress_remainder};
 pub use model_policy::ModelPolicy;
 pub use protocol::{ACTION_COLUMNS, ImageU8, Observation, PolicyOutput, RequestError};
 pub use replay::{ReplayConfig, ReplayReport, replay};
-pub use server::{Policy, ServerConfig, ServerHandle, spawn};
+pub use server::{DrainReport, Policy, ServerConfig, ServerHandle, spawn};
+pub use signals::TerminationSignals;

@@ -4,16 +4,26 @@
 //! request gets a text frame with the error and a close with code 1011; other connections keep going.
 //! Requests from all connections queue to one model thread, which takes every request waiting (up to
 //! `max_batch`) as one batch, so several clients share each forward pass.
+//!
+//! Capacity: at most `max_connections` websocket connections are served at once. A client has at most one
+//! request outstanding (openpi's protocol is request → reply), so that also bounds the requests queued for
+//! the model; a connection beyond it gets a text frame saying so and close 1013 (try again later), and
+//! `/healthz` still answers. A slow reader only holds up its own connection: each one is its own task.
+//!
+//! Stopping: [`ServerHandle::drain`] (what `bridgevla serve` does on SIGTERM) closes the listener, lets every
+//! request already received finish and be answered, closes each connection with 1001 (going away) once it
+//! is idle, and reports what it finished; [`ServerHandle::shutdown`] stops at once.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-use futures_util::{SinkExt, StreamExt};
+use futures_util::{FutureExt, SinkExt, StreamExt};
 use rmpv::Value;
 use tokio::io::AsyncWriteExt;
 use tokio::net::{TcpListener, TcpStream};
-use tokio::sync::{mpsc, oneshot};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc, oneshot, watch};
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
 use tokio_tungstenite::tungstenite::protocol::{CloseFrame, WebSocketConfig};
@@ -37,6 +47,10 @@ pub struct ServerConfig {
     pub max_message_bytes: usize,
     /// Requests waiting for the model before new ones wait for room.
     pub queue_capacity: usize,
+    /// Websocket connections served at once; one more is refused with an error frame and close 1013.
+    pub max_connections: usize,
+    /// How long [`ServerHandle::drain`] waits for the requests in flight before it gives up on them.
+    pub drain_timeout: Duration,
 }
 
 impl Default for ServerConfig {
@@ -45,7 +59,72 @@ impl Default for ServerConfig {
             max_batch: 8,
             max_message_bytes: 128 << 20,
             queue_capacity: 64,
+            max_connections: 64,
+            drain_timeout: Duration::from_secs(30),
         }
+    }
+}
+
+/// What a drain found and finished.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DrainReport {
+    /// Websocket connections open when the drain began.
+    pub connections: usize,
+    /// Requests received and not yet answered when the drain began.
+    pub in_flight: usize,
+    /// Whether every connection finished within `drain_timeout` (else the rest were dropped).
+    pub finished: bool,
+}
+
+impl std::fmt::Display for DrainReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} requests in flight and {} connections when the drain began; {}",
+            self.in_flight,
+            self.connections,
+            if self.finished {
+                "all answered and closed"
+            } else {
+                "the drain timed out and dropped the rest"
+            }
+        )
+    }
+}
+
+/// What every connection task shares.
+struct Shared {
+    jobs: mpsc::Sender<Job>,
+    metadata: Arc<Vec<u8>>,
+    config: ServerConfig,
+    /// One permit per websocket connection served.
+    slots: Arc<Semaphore>,
+    /// Requests received and not yet answered.
+    in_flight: Arc<AtomicUsize>,
+    /// Becomes true when a drain begins.
+    draining: watch::Receiver<bool>,
+}
+
+/// Counts one request in flight for as long as it lives.
+struct InFlight<'a>(&'a AtomicUsize);
+
+impl<'a> InFlight<'a> {
+    fn new(n: &'a AtomicUsize) -> Self {
+        n.fetch_add(1, Ordering::SeqCst);
+        InFlight(n)
+    }
+}
+
+impl Drop for InFlight<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+/// Resolves when `draining` turns true; never, if the handle that would set it is gone.
+async fn drain_begins(draining: &mut watch::Receiver<bool>) {
+    if draining.wait_for(|d| *d).await.is_err() {
+        std::future::pending::<()>().await;
     }
 }
 
@@ -77,14 +156,21 @@ fn model_loop<P: Policy>(mut policy: P, mut jobs: mpsc::Receiver<Job>, max_batch
     }
 }
 
-/// A running server; dropping it does not stop it, [`ServerHandle::shutdown`] does.
+/// A running server; dropping it stops it as [`ServerHandle::shutdown`] does.
 pub struct ServerHandle {
     pub local_addr: SocketAddr,
     shutdown: Option<oneshot::Sender<()>>,
-    thread: Option<std::thread::JoinHandle<()>>,
+    drain: watch::Sender<bool>,
+    /// The connection permits and in-flight count, read when a drain begins.
+    slots: Arc<Semaphore>,
+    max_connections: usize,
+    in_flight: Arc<AtomicUsize>,
+    /// Ends with `Some(finished)` after a drain, `None` after a shutdown.
+    thread: Option<std::thread::JoinHandle<Option<bool>>>,
 }
 
 impl ServerHandle {
+    /// Stops at once: open connections are dropped, requests in flight are not answered.
     pub fn shutdown(mut self) {
         if let Some(tx) = self.shutdown.take() {
             let _ = tx.send(());
@@ -94,10 +180,18 @@ impl ServerHandle {
         }
     }
 
-    /// Blocks until the server stops (it runs until shut down or the process ends).
-    pub fn wait(mut self) {
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
+    /// Stops gracefully: no new connections; every request already received is answered; each connection
+    /// then closes with 1001 (going away). Waits at most `drain_timeout` for them.
+    pub fn drain(mut self) -> DrainReport {
+        // Counted before the connections learn of the drain (idle ones close at once).
+        let connections = self.max_connections - self.slots.available_permits();
+        let in_flight = self.in_flight.load(Ordering::SeqCst);
+        let _ = self.drain.send(true);
+        let finished = self.thread.take().and_then(|t| t.join().ok().flatten());
+        DrainReport {
+            connections,
+            in_flight,
+            finished: finished.unwrap_or(false),
         }
     }
 }
@@ -114,43 +208,63 @@ pub fn spawn<P: Policy>(addr: &str, policy: P, config: ServerConfig) -> std::io:
         .name("bridgevla-model".into())
         .spawn(move || model_loop(policy, rx, max_batch))?;
     let (stop_tx, stop_rx) = oneshot::channel();
+    let (drain_tx, draining) = watch::channel(false);
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .worker_threads(2)
         .build()?;
+    // Semaphore permits are u32; more connections than that are not served anyway.
+    let max_connections = config.max_connections.clamp(1, u32::MAX as usize);
+    let slots = Arc::new(Semaphore::new(max_connections));
+    let in_flight = Arc::new(AtomicUsize::new(0));
+    let shared = Arc::new(Shared {
+        jobs: tx,
+        metadata,
+        slots: slots.clone(),
+        in_flight: in_flight.clone(),
+        draining: draining.clone(),
+        config,
+    });
     let thread = std::thread::Builder::new()
         .name("bridgevla-serve".into())
         .spawn(move || {
             runtime.block_on(async move {
-                let Ok(listener) = TcpListener::from_std(std_listener) else {
-                    return;
-                };
+                let listener = TcpListener::from_std(std_listener).ok()?;
+                let mut draining = draining;
                 tokio::select! {
-                    _ = accept_loop(listener, tx, metadata, config) => {}
-                    _ = stop_rx => {}
+                    biased;
+                    _ = stop_rx => return None,
+                    _ = drain_begins(&mut draining) => {}
+                    _ = accept_loop(listener, shared.clone()) => {}
                 }
-            });
+                // The accept loop (and with it the listener) is gone: new connections are refused.
+                // Every connection task holds a permit until it ends, so holding them all means all ended.
+                let all = shared.slots.acquire_many(max_connections as u32);
+                let finished = tokio::time::timeout(shared.config.drain_timeout, all)
+                    .await
+                    .is_ok_and(|p| p.is_ok());
+                Some(finished)
+            })
         })?;
     Ok(ServerHandle {
         local_addr,
         shutdown: Some(stop_tx),
+        drain: drain_tx,
+        slots,
+        max_connections,
+        in_flight,
         thread: Some(thread),
     })
 }
 
-async fn accept_loop(
-    listener: TcpListener,
-    jobs: mpsc::Sender<Job>,
-    metadata: Arc<Vec<u8>>,
-    config: ServerConfig,
-) {
+async fn accept_loop(listener: TcpListener, shared: Arc<Shared>) {
     loop {
         let Ok((stream, _peer)) = listener.accept().await else {
             continue;
         };
-        let (jobs, metadata, config) = (jobs.clone(), metadata.clone(), config.clone());
+        let shared = shared.clone();
         tokio::spawn(async move {
-            let _ = handle_connection(stream, jobs, metadata, config).await;
+            let _ = handle_connection(stream, shared).await;
         });
     }
 }
@@ -171,12 +285,7 @@ async fn peek_head(stream: &TcpStream) -> std::io::Result<String> {
     }
 }
 
-async fn handle_connection(
-    mut stream: TcpStream,
-    jobs: mpsc::Sender<Job>,
-    metadata: Arc<Vec<u8>>,
-    config: ServerConfig,
-) -> ConnResult {
+async fn handle_connection(mut stream: TcpStream, shared: Arc<Shared>) -> ConnResult {
     stream.set_nodelay(true)?;
     let head = peek_head(&stream).await?;
     let request_line = head.lines().next().unwrap_or_default().to_string();
@@ -191,12 +300,58 @@ async fn handle_connection(
         stream.shutdown().await?;
         return Ok(());
     }
+    let config = &shared.config;
     let ws_config = WebSocketConfig::default()
         .max_message_size(Some(config.max_message_bytes))
         .max_frame_size(Some(config.max_message_bytes));
+    // Taken before the handshake, held until this connection ends (a drain waits for all of them).
+    let permit: Option<OwnedSemaphorePermit> = shared.slots.clone().try_acquire_owned().ok();
     let mut ws = tokio_tungstenite::accept_async_with_config(stream, Some(ws_config)).await?;
-    ws.send(Message::Binary(metadata.as_ref().clone().into())).await?;
-    while let Some(msg) = ws.next().await {
+    if permit.is_none() && *shared.draining.borrow() {
+        let close = CloseFrame {
+            code: CloseCode::Away,
+            reason: "server shutting down".into(),
+        };
+        let _ = ws.close(Some(close)).await;
+        return Ok(());
+    }
+    if permit.is_none() {
+        let message = format!(
+            "server at capacity: {} connections are being served (max_connections); try again later",
+            config.max_connections
+        );
+        close_with(&mut ws, message, CloseCode::Again, "Try again later").await;
+        return Ok(());
+    }
+    ws.send(Message::Binary(shared.metadata.as_ref().clone().into()))
+        .await?;
+    let mut draining = shared.draining.clone();
+    loop {
+        let msg = if *draining.borrow() {
+            // Draining: a request already received is still served; nothing more is waited for.
+            match ws.next().now_or_never() {
+                Some(Some(msg)) => msg,
+                Some(None) => break,
+                None => {
+                    let close = CloseFrame {
+                        code: CloseCode::Away,
+                        reason: "server shutting down".into(),
+                    };
+                    let _ = ws.close(Some(close)).await;
+                    break;
+                }
+            }
+        } else {
+            // Biased: a request that arrived with the drain is read (and served) before the drain is seen.
+            tokio::select! {
+                biased;
+                msg = ws.next() => match msg {
+                    Some(msg) => msg,
+                    None => break,
+                },
+                _ = drain_begins(&mut draining) => continue,
+            }
+        };
         let bytes = match msg {
             Ok(Message::Binary(b)) => b,
             Ok(Message::Close(_)) => break,
@@ -220,10 +375,11 @@ async fn handle_connection(
                 break;
             }
         };
+        let _in_flight = InFlight::new(&shared.in_flight);
         // The reply needs only the poses and flags; the images go to the model thread without a copy.
         let for_reply = reply_context(&obs);
         let (done, result) = oneshot::channel();
-        if jobs.send(Job { obs, done }).await.is_err() {
+        if shared.jobs.send(Job { obs, done }).await.is_err() {
             fail(&mut ws, "the model thread has stopped".into()).await;
             break;
         }
@@ -243,6 +399,7 @@ async fn handle_connection(
             }
         }
     }
+    drop(permit);
     Ok(())
 }
 
@@ -271,10 +428,22 @@ async fn fail<S>(ws: &mut tokio_tungstenite::WebSocketStream<S>, message: String
 where
     S: tokio::io::AsyncRead + tokio::io::AsyncWrite + Unpin,
 {
+    close_with(ws, message, CloseCode::Error, "Internal server error").await;
+}
+
+/// `message` as a text frame, then a close frame with `code`.
+async fn close_with<S>(
+    ws: &mut tokio_tungstenite::WebSocketStream<S>,
+    message: String,
+    code: CloseCode,
+    reason: &str,
+) where
+    S: tokio::io::AsyncRead + tokio::io::AsyncWrite + Unpin,
+{
     let _ = ws.send(Message::Text(message.into())).await;
     let close = CloseFrame {
-        code: CloseCode::Error,
-        reason: "Internal server error".into(),
+        code,
+        reason: reason.to_string().into(),
     };
     let _ = ws.close(Some(close)).await;
 }

@@ -2,8 +2,10 @@
 //! each is one JSON object (SPEC §8), with the CPU's model (`"cpu"`) and the CPU kernel path in use
 //! (`"kernels"`: `avx512`, `avx2` or `portable`, set with `BRIDGEVLA_CPU_KERNELS`; `cuda` on a GPU).
 //!
-//! `bench serve` measures our server (in this process, the random-weight preset behind it) with one
-//! sequential client and then `--clients` concurrent ones; then our server around [`CheapPolicy`], a
+//! `bench serve` measures our server (in this process, the random-weight preset or `--checkpoint` behind
+//! it; `--rtc`: real-time chunking requests) with one sequential client and then `--clients` concurrent
+//! ones, reporting p50/p99 of `infer_ms` and of the round trip and every failed request (a failure makes
+//! the exit code 1, after the JSON line); then, unless `--model-only`, our server around [`CheapPolicy`], a
 //! policy that only costs the model's median time per request; with `--python`, then
 //! `tools/serve/openpi_style_server.py` (openpi's `WebsocketPolicyServer` design: `websockets` +
 //! `openpi_client.msgpack_numpy`) around the same cheap policy, driven by the same client and observation,
@@ -25,7 +27,7 @@ use std::time::Duration;
 
 use bridgevla_actions::{NormMode, NormStatsFile, Normalizer};
 use bridgevla_model::policy::random_inference_policy;
-use bridgevla_serve::bench::{CheapPolicy, LoadConfig, LoadReport, bench_observation, drive};
+use bridgevla_serve::bench::{CheapPolicy, LoadConfig, LoadReport, RtcLoad, bench_observation, drive};
 use bridgevla_serve::{ModelPolicy, ServerConfig, spawn};
 use serde_json::json;
 
@@ -73,16 +75,27 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
         fields.insert("kernels".into(), json!(kernels));
     }
     println!("{json}");
+    // Only `bench serve` counts failed requests; a load run with failures did not measure the server.
+    let failed = json.get("failed_requests").and_then(|v| v.as_u64()).unwrap_or(0);
+    if failed > 0 {
+        eprintln!("{failed} requests failed (see first_error in the JSON line)");
+        return Ok(ExitCode::FAILURE);
+    }
     Ok(ExitCode::SUCCESS)
 }
 
 /// One sequential run and one concurrent run against `url`.
-fn load_runs(url: &str, a: &BenchServeArgs) -> anyhow::Result<(LoadReport, LoadReport)> {
+fn load_runs(
+    url: &str,
+    a: &BenchServeArgs,
+    rtc: Option<RtcLoad>,
+) -> anyhow::Result<(LoadReport, LoadReport)> {
     let obs = bench_observation(a.image_size, a.views as usize);
     let seq = LoadConfig {
         requests: a.requests,
         clients: 1,
         warmup: 5,
+        rtc,
     };
     let conc = LoadConfig {
         clients: a.clients.max(1),
@@ -95,11 +108,51 @@ fn load_runs(url: &str, a: &BenchServeArgs) -> anyhow::Result<(LoadReport, LoadR
 }
 
 fn bench_serve(a: BenchServeArgs, device: &candle_core::Device) -> anyhow::Result<serde_json::Value> {
-    let policy = random_inference_policy(&a.preset, device)?;
-    let horizon = policy.cfg.horizon;
-    let normalizer = Normalizer::new(NormStatsFile::default(), NormMode::Quantile);
-    let (model_seq, model_conc) =
-        serve_and_load(ModelPolicy::new(policy, normalizer), &a).context("the model behind our server")?;
+    let (policy, checkpoint) = match &a.checkpoint {
+        Some(dir) => {
+            // A training run folder stands for its newest checkpoint.
+            let dir = bridgevla_train::trainer::resolve_checkpoint(dir)?;
+            let policy = ModelPolicy::load(&dir, device)
+                .map_err(|e| anyhow!(e))
+                .context("loading the policy")?;
+            (policy, Some(dir))
+        }
+        None => {
+            let policy = random_inference_policy(&a.preset, device)?;
+            let normalizer = Normalizer::new(NormStatsFile::default(), NormMode::Quantile);
+            (ModelPolicy::new(policy, normalizer), None)
+        }
+    };
+    let (horizon, preset) = (policy.config().horizon, policy.config().preset.clone());
+    let rtc = a.rtc.then(|| RtcLoad::for_horizon(horizon));
+    let (model_seq, model_conc) = serve_and_load(policy, &a, rtc).context("the model behind our server")?;
+    let summary = |r: &LoadReport| {
+        json!({
+            "clients": r.clients,
+            "requests": r.requests,
+            "failed": r.failed,
+            "infer_ms_p50": r.infer_ms.map(|p| p.p50),
+            "infer_ms_p99": r.infer_ms.map(|p| p.p99),
+            "round_trip_ms_p50": r.round_trip_ms.map(|p| p.p50),
+            "round_trip_ms_p99": r.round_trip_ms.map(|p| p.p99),
+        })
+    };
+    let model_fields = json!({
+        "preset": preset,
+        "checkpoint": checkpoint.as_ref().map(|d| d.display().to_string()),
+        "rtc": rtc,
+        "image_size": a.image_size,
+        "views": a.views,
+        "bridgevla_model": {"sequential": model_seq, "concurrent": model_conc},
+        // The concurrent run in brief: the figures a robot fleet on one server sees.
+        "concurrent": summary(&model_conc),
+    });
+    if a.model_only {
+        let mut v = model_fields;
+        v["model_infer_ms_p50"] = json!(model_seq.infer_ms.map_or(0.0, |p| p.p50));
+        v["failed_requests"] = json!(model_seq.failed + model_conc.failed);
+        return Ok(v);
+    }
 
     // The cheap policy costs what the model just cost per request (sequential median), behind both servers.
     let infer_ms = model_seq.infer_ms.map_or(0.0, |p| p.p50);
@@ -107,7 +160,8 @@ fn bench_serve(a: BenchServeArgs, device: &candle_core::Device) -> anyhow::Resul
         per_request: Duration::from_secs_f64(infer_ms / 1e3),
         horizon,
     };
-    let (cheap_seq, cheap_conc) = serve_and_load(cheap, &a).context("the cheap policy behind our server")?;
+    let (cheap_seq, cheap_conc) =
+        serve_and_load(cheap, &a, None).context("the cheap policy behind our server")?;
     let python = match &a.python {
         None => None,
         Some(py) => Some(python_runs(py, a.python_server.clone(), infer_ms, horizon, &a)?),
@@ -121,12 +175,16 @@ fn bench_serve(a: BenchServeArgs, device: &candle_core::Device) -> anyhow::Resul
         .as_ref()
         .map(|(s, c)| (Some(s), Some(c)))
         .unwrap_or((None, None));
-    Ok(json!({
-        "preset": a.preset,
-        "image_size": a.image_size,
-        "views": a.views,
+    let failed = [&model_seq, &model_conc, &cheap_seq, &cheap_conc]
+        .into_iter()
+        .chain(py_seq)
+        .chain(py_conc)
+        .map(|r| r.failed)
+        .sum::<usize>();
+    let mut v = model_fields;
+    let comparison = json!({
         "model_infer_ms_p50": infer_ms,
-        "bridgevla_model": {"sequential": model_seq, "concurrent": model_conc},
+        "failed_requests": failed,
         "bridgevla_cheap": {"sequential": cheap_seq, "concurrent": cheap_conc},
         "openpi_python": python.as_ref().map(|(s, c)| json!({"sequential": s, "concurrent": c})),
         // Both around the same cheap policy: how many times more overhead per request openpi's design adds
@@ -134,17 +192,22 @@ fn bench_serve(a: BenchServeArgs, device: &candle_core::Device) -> anyhow::Resul
         "overhead_ratio_p50": ratio(py_seq.and_then(p50), p50(&cheap_seq)),
         "throughput_ratio_sequential": ratio(Some(cheap_seq.requests_per_s), py_seq.map(|r| r.requests_per_s)),
         "throughput_ratio_concurrent": ratio(Some(cheap_conc.requests_per_s), py_conc.map(|r| r.requests_per_s)),
-    }))
+    });
+    if let (Some(fields), serde_json::Value::Object(more)) = (v.as_object_mut(), comparison) {
+        fields.extend(more);
+    }
+    Ok(v)
 }
 
 /// Serves `policy` on loopback in this process for one sequential and one concurrent run.
 fn serve_and_load<P: bridgevla_serve::Policy>(
     policy: P,
     a: &BenchServeArgs,
+    rtc: Option<RtcLoad>,
 ) -> anyhow::Result<(LoadReport, LoadReport)> {
     let server =
         spawn("127.0.0.1:0", policy, ServerConfig::default()).context("starting the server on loopback")?;
-    let runs = load_runs(&format!("ws://{}", server.local_addr), a);
+    let runs = load_runs(&format!("ws://{}", server.local_addr), a, rtc);
     server.shutdown();
     runs
 }
@@ -187,7 +250,7 @@ fn python_runs(
                 .and_then(|p| p.trim().parse::<u16>().ok())
         });
     let result = match port {
-        Some(port) => load_runs(&format!("ws://127.0.0.1:{port}"), a),
+        Some(port) => load_runs(&format!("ws://127.0.0.1:{port}"), a, None),
         None => Err(anyhow!(
             "{} did not print `listening PORT` (is openpi-client installed for {}?)",
             script.display(),

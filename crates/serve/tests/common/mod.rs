@@ -8,11 +8,23 @@ use rmpv::Value;
 
 pub const K: usize = 4;
 
-#[derive(Clone, Default)]
+#[derive(Clone)]
 pub struct EchoPolicy {
     /// Sizes of the batches the model thread formed.
     pub batches: Arc<Mutex<Vec<usize>>>,
     pub delay_ms: u64,
+    /// Steps per chunk (a long horizon makes big replies).
+    pub horizon: usize,
+}
+
+impl Default for EchoPolicy {
+    fn default() -> Self {
+        EchoPolicy {
+            batches: Arc::default(),
+            delay_ms: 0,
+            horizon: K,
+        }
+    }
 }
 
 /// The value the policy writes into every eef6d entry: the number in the prompt, plus the head image's
@@ -31,7 +43,7 @@ impl Policy for EchoPolicy {
     fn metadata(&self) -> Value {
         Value::Map(vec![
             ("model".into(), "echo".into()),
-            ("horizon".into(), Value::from(K as u64)),
+            ("horizon".into(), Value::from(self.horizon as u64)),
             ("action_hz".into(), Value::F64(15.0)),
         ])
     }
@@ -47,11 +59,11 @@ impl Policy for EchoPolicy {
                 if obs.prompt == "fail" {
                     return Err("the policy refused".to_string());
                 }
-                let v = expected_value(obs);
+                let (v, k) = (expected_value(obs), self.horizon);
                 Ok(PolicyOutput {
-                    eef6d: vec![v * 1e-3; K * 12],
-                    gripper: (0..K * 2).map(|i| i as f32 / (K * 2) as f32).collect(),
-                    wrist3d: obs.return_wrist3d.then(|| vec![v; K * 6]),
+                    eef6d: vec![v * 1e-3; k * 12],
+                    gripper: (0..k * 2).map(|i| i as f32 / (k * 2) as f32).collect(),
+                    wrist3d: obs.return_wrist3d.then(|| vec![v; k * 6]),
                 })
             })
             .collect()
