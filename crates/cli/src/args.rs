@@ -217,6 +217,26 @@ pub enum DatasetCommand {
     Info(DatasetInfoArgs),
     /// The action chunk of one frame, unnormalized (SPEC §8).
     Actions(DatasetActionsArgs),
+    /// Camera frames of one episode as bridgevla decodes them, written as PNG files (what
+    /// `tools/data/check_lerobot_load.py` compares LeRobot's decoding against).
+    Frames(DatasetFramesArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct DatasetFramesArgs {
+    /// A dataset folder or one EgoDex `.hdf5` file.
+    pub path: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    pub episode: usize,
+    /// Frame indices within the episode (comma-separated).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub frames: Vec<usize>,
+    /// Folder for `<view>_<frame>.png` (created).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Robot mapping file for LeRobot datasets not in the project's schema.
+    #[arg(long)]
+    pub mapping: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

@@ -1,6 +1,7 @@
 //! The data commands of SPEC §8 end to end: `dataset actions` (EgoDex file and a LeRobot robot
 //! dataset with a mapping) against the numpy reference fixtures, `dataset info`, `convert egodex`
-//! skipping a corrupt file, and `stats` writing `norm_stats.json`.
+//! skipping a corrupt file, `stats` writing `norm_stats.json`, and `dataset frames` writing the decoded
+//! frames of the episode asked for.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -290,4 +291,96 @@ fn convert_capture_imports_a_headset_recording() {
     assert_eq!(v["gripper"], serde_json::json!([[0.0, 0.0], [1.0, 0.0]]));
     let w = v["wrist3d"][1][0].as_f64().unwrap();
     assert!((w - 0.02).abs() < 1e-6, "{v}");
+}
+
+#[test]
+fn dataset_frames_writes_the_decoded_frames_of_the_episode_asked_for() {
+    use bridgevla_data::episode::{Episode, FrameSource, SourceKind};
+    use bridgevla_data::image::{RgbImage, decode_png};
+    use bridgevla_data::lerobot::{DatasetMeta, LeRobotWriter};
+
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    // Two episodes of 6 frames whose pixels encode (episode, view, frame).
+    let image = |e: usize, v: usize, f: usize| {
+        RgbImage::new(
+            20,
+            12,
+            (0..20 * 12 * 3)
+                .map(|p| ((p + 40 * e + 7 * v + 3 * f) % 251) as u8)
+                .collect(),
+        )
+        .unwrap()
+    };
+    let mut w = LeRobotWriter::create(&data, &DatasetMeta::new(SourceKind::Robot, 15.0)).unwrap();
+    for e in 0..2 {
+        let mut ep = Episode::new(SourceKind::Robot, 15.0, format!("open the drawer {e}"));
+        for i in 0..6 {
+            let x = 0.01 * i as f32;
+            ep.push_frame(
+                [0.0, -0.3, 0.5, 0.0, 0.0, 0.0, 1.0],
+                [x, 0.1, 0.4, 0.0, 0.0, 0.0, 1.0],
+                [0.3, x, 0.4, 0.0, 0.0, 0.0, 1.0],
+            );
+        }
+        ep.gripper = Some(vec![[0.0, 1.0]; 6]);
+        let frames =
+            |v: usize| FrameSource::Decoded((0..6).map(|f| image(e, v, f)).collect::<Vec<_>>().into());
+        ep.cameras.head = Some(frames(0));
+        ep.cameras.left_wrist = Some(frames(1));
+        w.write_episode(&ep).unwrap();
+    }
+    w.finish().unwrap();
+
+    let out = tmp.path().join("frames");
+    let (ok, stdout, stderr) = run(&[
+        "dataset",
+        "frames",
+        data.to_str().unwrap(),
+        "--episode",
+        "1",
+        "--frames",
+        "0,5",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(ok, "{stderr}");
+    let v = last_json(&stdout);
+    assert_eq!(
+        (v["episode"].as_u64(), v["frames"].as_u64()),
+        (Some(1), Some(6)),
+        "{v}"
+    );
+    assert_eq!(v["instruction"], "open the drawer 1");
+    let views = v["views"].as_array().unwrap();
+    let keys: Vec<&str> = views.iter().map(|v| v["key"].as_str().unwrap()).collect();
+    assert_eq!(keys, ["observation.images.head", "observation.images.left_wrist"]);
+    for (vi, view) in views.iter().enumerate() {
+        let files = view["files"].as_array().unwrap();
+        assert_eq!(files.len(), 2);
+        for (file, f) in files.iter().zip([0, 5]) {
+            assert_eq!(
+                (file["frame"].as_u64(), file["width"].as_u64()),
+                (Some(f), Some(20))
+            );
+            let png = std::fs::read(file["file"].as_str().unwrap()).unwrap();
+            assert_eq!(decode_png(&png).unwrap(), image(1, vi, f as usize), "{file}");
+        }
+    }
+
+    let (ok, _, stderr) = run(&[
+        "dataset",
+        "frames",
+        data.to_str().unwrap(),
+        "--episode",
+        "0",
+        "--frames",
+        "2,6",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        !ok && stderr.contains("frame 6 is past the end of episode 0 (6 frames)"),
+        "{stderr}"
+    );
 }

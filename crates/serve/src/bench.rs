@@ -293,3 +293,92 @@ impl Policy for CheapPolicy {
             .collect()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A k-step reply whose step j moves both arms by (j+1)·(1, 2, 3) cm and turns them by 0.1·(j+1) rad
+    /// about z; grippers closed from step 2.
+    fn reply(k: usize) -> Reply {
+        let mut eef6d = Vec::new();
+        let mut actions = Vec::new();
+        for j in 0..k {
+            let s = (j + 1) as f32;
+            let arm = [0.01 * s, 0.02 * s, 0.03 * s, 0.0, 0.0, 0.1 * s];
+            let row: Vec<f32> = arm.iter().chain(&arm).copied().collect();
+            eef6d.extend(&row);
+            actions.extend(&row);
+            actions.extend([(j >= 2) as u8 as f32, 0.0]);
+        }
+        Reply {
+            horizon: k,
+            actions,
+            eef6d,
+            gripper: vec![0.0; k * 2],
+            wrist3d: None,
+            eef_target: None,
+            infer_ms: 1.0,
+        }
+    }
+
+    #[test]
+    fn the_next_rtc_request_carries_the_unexecuted_rest_in_the_new_frame() {
+        let sent = bench_observation(4, 1);
+        let [l, r] = sent.eef_pose.unwrap();
+        let rtc = RtcLoad { execute: 2, delay: 1 };
+        let next = next_rtc_request(&sent, &reply(4), rtc)
+            .unwrap()
+            .expect("a remainder");
+        assert_eq!(next.delay, 1);
+        let prev = next.prev_actions.as_ref().unwrap();
+        assert_eq!(prev.len(), 2 * 14);
+        // The arms moved to the second step's targets.
+        let chunk: Vec<f64> = reply(4).eef6d.iter().map(|&v| v as f64).collect();
+        let targets = execute_eef6d([&l, &r], &chunk).unwrap();
+        let [nl, nr] = next.eef_pose.unwrap();
+        assert!((nl.translation() - targets[1][0].translation()).norm() < 1e-12);
+        // The remainder, executed from the new poses, reaches the same absolute targets (steps 3 and 4).
+        let rest: Vec<f64> = prev
+            .chunks(14)
+            .flat_map(|row| row[..12].iter().map(|&v| v as f64))
+            .collect();
+        let again = execute_eef6d([&nl, &nr], &rest).unwrap();
+        for (j, poses) in again.iter().enumerate() {
+            for side in 0..2 {
+                let (got, want) = (&poses[side], &targets[j + 2][side]);
+                assert!((got.translation() - want.translation()).norm() < 1e-6, "step {j}");
+                assert!(got.rotation().angle_to(want.rotation()) < 1e-6, "step {j}");
+            }
+        }
+        // Grippers are copied: step 3 is closed on the left.
+        assert_eq!((prev[12], prev[13]), (1.0, 0.0));
+        // The same images and prompt go out again.
+        assert_eq!((&next.head, &next.prompt), (&sent.head, &sent.prompt));
+    }
+
+    #[test]
+    fn the_delay_is_clamped_to_the_remainder_and_a_one_step_chunk_leaves_none() {
+        let sent = bench_observation(4, 1);
+        let rtc = RtcLoad { execute: 3, delay: 5 };
+        let next = next_rtc_request(&sent, &reply(4), rtc).unwrap().unwrap();
+        assert_eq!((next.delay, next.prev_actions.unwrap().len()), (1, 14));
+        assert!(next_rtc_request(&sent, &reply(1), rtc).unwrap().is_none());
+        assert_eq!(RtcLoad::for_horizon(16), RtcLoad { execute: 8, delay: 4 });
+        assert_eq!(RtcLoad::for_horizon(1), RtcLoad { execute: 1, delay: 1 });
+    }
+
+    #[test]
+    fn pinned_rows_are_compared_only_up_to_the_delay() {
+        let mut sent = bench_observation(4, 1);
+        let r = reply(4);
+        sent.prev_actions = Some(r.actions[..2 * 14].to_vec());
+        sent.delay = 2;
+        assert!(pinned_rows_match(&sent, &r));
+        let mut moved = r.clone();
+        moved.actions[14] += 0.01;
+        assert!(!pinned_rows_match(&sent, &moved));
+        sent.delay = 1;
+        assert!(pinned_rows_match(&sent, &moved), "row 1 is past the delay");
+    }
+}

@@ -1,7 +1,9 @@
 //! `bridgevla dataset info PATH` and `bridgevla dataset actions PATH --episode E --frame T
 //! --horizon K [--action-hz HZ] --json` (SPEC §8): the second prints the unnormalized chunk of one
 //! frame as one JSON object on its last line, with null for components the source kind does not
-//! supervise.
+//! supervise. `bridgevla dataset frames PATH --episode E --frames 0,5 --out DIR` writes those frames of
+//! every camera as bridgevla decodes them (`DIR/<view>_<frame>.png`, lossless) and prints one JSON line
+//! naming each file with its size, so that other readers (LeRobot) can be compared pixel by pixel.
 
 use std::process::ExitCode;
 
@@ -12,13 +14,17 @@ use bridgevla_data::lerobot::RobotMapping;
 use bridgevla_data::source::DatasetSource;
 use serde_json::json;
 
-use crate::args::{DatasetActionsArgs, DatasetCommand, DatasetInfoArgs};
+use bridgevla_data::episode::View;
+use bridgevla_data::image::encode_png;
+
+use crate::args::{DatasetActionsArgs, DatasetCommand, DatasetFramesArgs, DatasetInfoArgs};
 
 /// Runs one `dataset` subcommand.
 pub fn run(cmd: DatasetCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         DatasetCommand::Info(a) => info(a),
         DatasetCommand::Actions(a) => actions(a),
+        DatasetCommand::Frames(a) => frames(a),
     }
 }
 
@@ -97,5 +103,53 @@ fn actions(a: DatasetActionsArgs) -> anyhow::Result<ExitCode> {
     } else {
         println!("{}", serde_json::to_string_pretty(&out)?);
     }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn frames(a: DatasetFramesArgs) -> anyhow::Result<ExitCode> {
+    let src = open(&a.path, a.mapping.as_deref(), false)?;
+    let ep = src
+        .read_episode(a.episode, true)
+        .with_context(|| format!("reading episode {} of {}", a.episode, a.path.display()))?;
+    if let Some(&bad) = a.frames.iter().find(|&&f| f >= ep.len()) {
+        anyhow::bail!(
+            "--frames: frame {bad} is past the end of episode {} ({} frames)",
+            a.episode,
+            ep.len()
+        );
+    }
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let mut views = Vec::new();
+    for view in View::ALL {
+        let Some(source) = ep.cameras.get(view) else {
+            continue;
+        };
+        let name = serde_json::to_value(view)?;
+        let name = name.as_str().unwrap_or("view");
+        let images = source
+            .frames(&a.frames)
+            .with_context(|| format!("decoding {name} frames of episode {}", a.episode))?;
+        let mut files = Vec::new();
+        for (&f, img) in a.frames.iter().zip(&images) {
+            let file = a.out.join(format!("{name}_{f:06}.png"));
+            let png = encode_png(img).map_err(|e| anyhow::anyhow!("encoding {}: {e}", file.display()))?;
+            std::fs::write(&file, png).with_context(|| format!("writing {}", file.display()))?;
+            files.push(json!({"frame": f, "file": file.display().to_string(), "width": img.width, "height": img.height}));
+        }
+        // The column this view was read from (a mapped dataset names its own).
+        let key = match &src {
+            DatasetSource::LeRobot(d) => d
+                .views()
+                .into_iter()
+                .find(|(v, _)| *v == view)
+                .map_or(view.feature_key().to_string(), |(_, k)| k.to_string()),
+            DatasetSource::EgoDex { .. } => view.feature_key().to_string(),
+        };
+        views.push(json!({"view": name, "key": key, "files": files}));
+    }
+    println!(
+        "{}",
+        json!({"episode": a.episode, "frames": ep.len(), "instruction": ep.instruction, "views": views})
+    );
     Ok(ExitCode::SUCCESS)
 }
