@@ -269,10 +269,13 @@ async fn accept_loop(listener: TcpListener, shared: Arc<Shared>) {
     }
 }
 
+/// How long a client may take to send its request head, and then to finish the websocket handshake.
+const HANDSHAKE_TIMEOUT: Duration = Duration::from_secs(10);
+
 /// Reads the HTTP request head without consuming it, so that a websocket upgrade still sees it whole.
 async fn peek_head(stream: &TcpStream) -> std::io::Result<String> {
     let mut buf = vec![0u8; 8192];
-    let deadline = Instant::now() + Duration::from_secs(10);
+    let deadline = Instant::now() + HANDSHAKE_TIMEOUT;
     loop {
         let n = tokio::time::timeout_at(deadline.into(), stream.peek(&mut buf))
             .await
@@ -306,7 +309,11 @@ async fn handle_connection(mut stream: TcpStream, shared: Arc<Shared>) -> ConnRe
         .max_frame_size(Some(config.max_message_bytes));
     // Taken before the handshake, held until this connection ends (a drain waits for all of them).
     let permit: Option<OwnedSemaphorePermit> = shared.slots.clone().try_acquire_owned().ok();
-    let mut ws = tokio_tungstenite::accept_async_with_config(stream, Some(ws_config)).await?;
+    // Bounded, so that a client that stalls in the handshake cannot hold a slot (or a drain) for ever.
+    let handshake = tokio_tungstenite::accept_async_with_config(stream, Some(ws_config));
+    let mut ws = tokio::time::timeout(HANDSHAKE_TIMEOUT, handshake)
+        .await
+        .map_err(|_| std::io::Error::new(std::io::ErrorKind::TimedOut, "websocket handshake"))??;
     if permit.is_none() && *shared.draining.borrow() {
         let close = CloseFrame {
             code: CloseCode::Away,
