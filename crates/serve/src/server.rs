@@ -315,11 +315,7 @@ async fn handle_connection(mut stream: TcpStream, shared: Arc<Shared>) -> ConnRe
         .await
         .map_err(|_| std::io::Error::new(std::io::ErrorKind::TimedOut, "websocket handshake"))??;
     if permit.is_none() && *shared.draining.borrow() {
-        let close = CloseFrame {
-            code: CloseCode::Away,
-            reason: "server shutting down".into(),
-        };
-        let _ = ws.close(Some(close)).await;
+        going_away(&mut ws).await;
         return Ok(());
     }
     if permit.is_none() {
@@ -340,11 +336,7 @@ async fn handle_connection(mut stream: TcpStream, shared: Arc<Shared>) -> ConnRe
                 Some(Some(msg)) => msg,
                 Some(None) => break,
                 None => {
-                    let close = CloseFrame {
-                        code: CloseCode::Away,
-                        reason: "server shutting down".into(),
-                    };
-                    let _ = ws.close(Some(close)).await;
+                    going_away(&mut ws).await;
                     break;
                 }
             }
@@ -436,6 +428,18 @@ where
     S: tokio::io::AsyncRead + tokio::io::AsyncWrite + Unpin,
 {
     close_with(ws, message, CloseCode::Error, "Internal server error").await;
+}
+
+/// The close of a drain: 1001 (going away).
+async fn going_away<S>(ws: &mut tokio_tungstenite::WebSocketStream<S>)
+where
+    S: tokio::io::AsyncRead + tokio::io::AsyncWrite + Unpin,
+{
+    let close = CloseFrame {
+        code: CloseCode::Away,
+        reason: "server shutting down".into(),
+    };
+    let _ = ws.close(Some(close)).await;
 }
 
 /// `message` as a text frame, then a close frame with `code`.
