@@ -31,4 +31,5 @@ else
   echo "setup_cuda_toolchain: no NVIDIA driver (libcuda.so.1) here: cargo check works, cargo build needs a GPU machine" >&2
 fi
 echo "export CUDA_ROOT=$root CUDA_PATH=$root CUDA_TOOLKIT_ROOT_DIR=$root CUDA_COMPUTE_CAP=$cap"
-echo "export PATH=$root/bin:\$PATH LD_LIBRARY_PATH=$root/lib\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}"
+# A binary records NCCL by its soname (libnccl.so.2), which only NCCL's own folder has: it goes on the path too.
+echo "export PATH=$root/bin:\$PATH LD_LIBRARY_PATH=$root/lib:$site/nccl/lib\${LD_LIBRARY_PATH:+:\$LD_LIBRARY_PATH}"

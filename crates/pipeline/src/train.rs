@@ -63,6 +63,14 @@ pub fn train_recipe(recipe: TrainRecipe, resume: bool) -> Result<RunSummary> {
             s.error
         );
     }
+    for s in trainer.skipped_vl_records() {
+        eprintln!(
+            "skipped VL record {} of {}: {}",
+            s.record,
+            s.dataset.display(),
+            s.error
+        );
+    }
     Ok(summary)
 }
 

@@ -534,6 +534,11 @@ impl Trainer {
         self.loader.as_ref().map(Loader::skipped).unwrap_or_default()
     }
 
+    /// Vision-language records the mixture has left out (unreadable images, no question or answer).
+    pub fn skipped_vl_records(&self) -> Vec<crate::vl_mixture::SkippedVlRecord> {
+        self.vl.as_ref().map(VlMixture::skipped).unwrap_or_default()
+    }
+
     /// The gradient of the global batch's loss (accumulated over this rank's micro-batches and summed
     /// over ranks), with the loss parts and `Σ w·loss / B_global`.
     pub fn gradients(&mut self, inputs: &StepInputs) -> Result<(Grads, LossParts, f64, StepTimes)> {

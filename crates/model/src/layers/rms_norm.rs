@@ -185,7 +185,7 @@ impl CustomOp2 for RmsNormGradW {
             column_sums(rows, n, |i, cols, acc| {
                 let (x, g) = (&x[i * n..(i + 1) * n], &g[i * n..(i + 1) * n]);
                 for ((a, &x), &g) in acc.iter_mut().zip(&x[cols.clone()]).zip(&g[cols]) {
-                    *a = *a + g * (x * r[i]);
+                    *a += g * (x * r[i]);
                 }
             })
         });

@@ -19,7 +19,7 @@ use super::cpu_kernels::CpuKernels;
 use num_traits::Float;
 
 /// The element types the fused kernels run in: f32 (training) and f64 (gradient checks).
-pub trait Real: Float + Send + Sync + std::iter::Sum + 'static {
+pub trait Real: Float + std::ops::AddAssign + Send + Sync + std::iter::Sum + 'static {
     fn from_f64(v: f64) -> Self;
 
     /// `x[i] = e^(x[i] − shift)` in place, 0 where `x[i]` is −∞; vectorised in f32 for `kernels`.
@@ -210,7 +210,7 @@ impl candle_core::CustomOp1 for SumLeading {
         let out = real_storages!(self.name(), (s, l, "t"), |t| {
             column_sums(t.len() / n.max(1), n, |i, cols, acc| {
                 for (a, &v) in acc.iter_mut().zip(&t[i * n + cols.start..i * n + cols.end]) {
-                    *a = *a + v;
+                    *a += v;
                 }
             })
         });
