@@ -12,9 +12,8 @@ use bridgevla_data::episode::{Episode, FrameSource, Intrinsics, SourceKind, View
 use bridgevla_data::image::RgbImage;
 use bridgevla_data::lerobot::mapping::{ArmMapping, CameraMapping, PoseFormat, RobotMapping};
 use bridgevla_data::lerobot::{DatasetMeta, LeRobotDataset, LeRobotWriter};
-use common::{cut60, damage_image};
+use common::{cut60, damage_image, read_batches};
 use parquet::arrow::ArrowWriter;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 
 /// A deterministic robot episode: wrists moving on circles, head fixed, gripper closing halfway.
 fn episode(seed: usize, n: usize, with_images: bool) -> Episode {
@@ -223,13 +222,7 @@ fn missing_column_names_file_and_column() {
 
 /// Rewrites the data file with `column`'s row `frame` set to NaN (what a broken recorder leaves).
 fn poison(path: &Path, column: &str, frame: usize) {
-    let file = std::fs::File::open(path).unwrap();
-    let batches: Vec<RecordBatch> = ParquetRecordBatchReaderBuilder::try_new(file)
-        .unwrap()
-        .build()
-        .unwrap()
-        .map(|b| b.unwrap())
-        .collect();
+    let batches = read_batches(path);
     let schema = batches[0].schema();
     let mut out = Vec::new();
     let mut row0 = 0;
@@ -421,13 +414,7 @@ fn a_malformed_episodes_parquet_names_the_file() {
 
     // A negative length (a row count) is refused by field and row, not wrapped to a huge one.
     std::fs::write(&path, &whole).unwrap();
-    let file = std::fs::File::open(&path).unwrap();
-    let batches: Vec<RecordBatch> = ParquetRecordBatchReaderBuilder::try_new(file)
-        .unwrap()
-        .build()
-        .unwrap()
-        .map(|b| b.unwrap())
-        .collect();
+    let batches = read_batches(&path);
     let schema = batches[0].schema();
     let i = schema.index_of("length").unwrap();
     let mut w = ArrowWriter::try_new(std::fs::File::create(&path).unwrap(), schema.clone(), None).unwrap();

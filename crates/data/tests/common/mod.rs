@@ -10,13 +10,7 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 
 /// Rewrites the data file with `column`'s PNG bytes at file row `row` replaced by `damage(bytes)`.
 pub fn damage_image(path: &Path, column: &str, row: usize, damage: impl Fn(&[u8]) -> Vec<u8>) {
-    let file = std::fs::File::open(path).unwrap();
-    let batches: Vec<RecordBatch> = ParquetRecordBatchReaderBuilder::try_new(file)
-        .unwrap()
-        .build()
-        .unwrap()
-        .map(|b| b.unwrap())
-        .collect();
+    let batches = read_batches(path);
     let schema = batches[0].schema();
     let i = schema.index_of(column).unwrap();
     let mut out = Vec::new();
@@ -49,4 +43,15 @@ pub fn damage_image(path: &Path, column: &str, row: usize, damage: impl Fn(&[u8]
 /// The first 60 % of some bytes: a PNG cut mid-stream.
 pub fn cut60(b: &[u8]) -> Vec<u8> {
     b[..b.len() * 6 / 10].to_vec()
+}
+
+/// Every record batch of a parquet file.
+pub fn read_batches(path: &Path) -> Vec<RecordBatch> {
+    let file = std::fs::File::open(path).unwrap();
+    ParquetRecordBatchReaderBuilder::try_new(file)
+        .unwrap()
+        .build()
+        .unwrap()
+        .map(|b| b.unwrap())
+        .collect()
 }

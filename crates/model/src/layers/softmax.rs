@@ -4,9 +4,9 @@
 //! its true gradient is exactly zero, so detaching only saves work. A row must hold at least one
 //! finite entry (an all −∞ row is NaN, as in torch).
 //!
-//! Tracked inputs on the CPU (f32, f64) go through [`SoftmaxLastDim`], one fused pass per row (its f32
-//! exponential vectorised, `super::exp`) with
-//! its own fused backward `∂x = y ⊙ (g − Σ g ⊙ y)`; elsewhere (CUDA) through the composite form.
+//! Tracked inputs on the CPU (f32, f64) go through [`SoftmaxLastDim`], one fused pass per row (the f32
+//! exponentials vectorised) with its own fused backward `∂x = y ⊙ (g − Σ g ⊙ y)`; elsewhere (CUDA)
+//! through the composite form. Attention's `softmax(scale · x + mask)` is [`scaled_masked_softmax`].
 //!
 //! ```
 //! use bridgevla_model::layers::softmax_last_dim;
@@ -131,7 +131,7 @@ impl CustomOp2 for SoftmaxGrad {
 /// tensors, each of which would otherwise cost the backward pass a gradient of the scores' size.
 /// Elsewhere, and for other mask shapes, the ops one by one (the same values: `x·scale`, then `+ mask`).
 pub fn scaled_masked_softmax(x: &Tensor, scale: f64, mask: Option<&Tensor>) -> Result<Tensor> {
-    let (b, _, rows, s_k) = x.dims4()?;
+    let (b, h, rows, s_k) = x.dims4()?;
     let fused = is_tracked(x) && fused_cpu(x);
     match mask {
         None if fused => x.contiguous()?.apply_op1(ScaledSoftmax { scale }),
@@ -154,7 +154,6 @@ pub fn scaled_masked_softmax(x: &Tensor, scale: f64, mask: Option<&Tensor>) -> R
                     },
                 )
             } else {
-                let (_, h, _, _) = x.dims4()?;
                 let scores = (x * scale)?.reshape((b, h, rows / s_q.max(1), s_q, s_k))?;
                 softmax_last_dim(
                     &scores
