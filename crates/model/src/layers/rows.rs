@@ -14,9 +14,9 @@
 //! ```
 
 use candle_core::{DType, Layout, Result};
+use num_traits::Float;
 
 use super::cpu_kernels::CpuKernels;
-use num_traits::Float;
 
 /// The element types the fused kernels run in: f32 (training) and f64 (gradient checks).
 pub trait Real: Float + std::ops::AddAssign + Send + Sync + std::iter::Sum + 'static {
