@@ -35,6 +35,7 @@ use std::path::{Path, PathBuf};
 use bridgevla_actions::{ComponentSet, HumanActions, Normalization};
 use bridgevla_data::augment::Augment;
 use bridgevla_data::recipe::DataEntry;
+use bridgevla_model::layers::{LoraConfig, LoraTarget};
 use bridgevla_model::policy::SuffixAttention;
 use serde::{Deserialize, Serialize};
 use toml::{Table, Value};
@@ -199,6 +200,76 @@ impl Default for CheckpointRecipe {
     }
 }
 
+/// LoRA fine-tuning (`[lora] rank = 16, alpha = 16, targets = [...]`, openpi's `gemma_2b_lora`): rank-r
+/// adapters on the LLM's linear layers, whose own weights (and embeddings and norms) stay frozen; the
+/// vision tower and the action expert train in full, as under openpi's freeze filter. Absent: no LoRA.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LoraRecipe {
+    #[serde(default = "d_lora_rank")]
+    pub rank: usize,
+    /// The update is scaled by `alpha / rank`.
+    #[serde(default = "d_lora_alpha")]
+    pub alpha: f64,
+    /// The adapted layers of every decoder layer: `q_proj`, `k_proj`, `v_proj`, `o_proj`, `gate_proj`,
+    /// `up_proj`, `down_proj` (default: all seven).
+    #[serde(default = "d_lora_targets")]
+    pub targets: Vec<String>,
+}
+
+fn d_lora_rank() -> usize {
+    16
+}
+fn d_lora_alpha() -> f64 {
+    16.0
+}
+fn d_lora_targets() -> Vec<String> {
+    LoraTarget::ALL.iter().map(|t| t.name().to_string()).collect()
+}
+
+impl Default for LoraRecipe {
+    fn default() -> Self {
+        LoraRecipe {
+            rank: d_lora_rank(),
+            alpha: d_lora_alpha(),
+            targets: d_lora_targets(),
+        }
+    }
+}
+
+impl LoraRecipe {
+    /// The model's adapter settings, or an error naming the bad `lora.*` key.
+    pub fn into_runtime(&self) -> std::result::Result<LoraConfig, String> {
+        if self.rank == 0 {
+            return Err("lora.rank must be at least 1, got 0".into());
+        }
+        if !(self.alpha.is_finite() && self.alpha > 0.0) {
+            return Err(format!("lora.alpha must be positive, got {}", self.alpha));
+        }
+        if self.targets.is_empty() {
+            return Err("lora.targets names no layer".into());
+        }
+        let mut targets = Vec::with_capacity(self.targets.len());
+        for name in &self.targets {
+            let t = LoraTarget::parse(name).ok_or_else(|| {
+                format!(
+                    "lora.targets: unknown layer {name:?} (expected any of {})",
+                    d_lora_targets().join(", ")
+                )
+            })?;
+            if targets.contains(&t) {
+                return Err(format!("lora.targets names {name:?} twice"));
+            }
+            targets.push(t);
+        }
+        Ok(LoraConfig {
+            rank: self.rank,
+            alpha: self.alpha,
+            targets,
+        })
+    }
+}
+
 /// A vision-language dataset of the mixture (LLaVA-style JSON/JSONL).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -296,6 +367,8 @@ pub struct TrainRecipe {
     pub optim: OptimRecipe,
     #[serde(default)]
     pub precision: Precision,
+    #[serde(default)]
+    pub lora: Option<LoraRecipe>,
     #[serde(default)]
     pub checkpoint: CheckpointRecipe,
     #[serde(default = "d_log")]
@@ -450,7 +523,22 @@ impl TrainRecipe {
             return Err(format!("action_hz must be positive, got {}", self.action_hz));
         }
         self.augment.validate()?;
+        if let Some(lora) = &self.lora {
+            lora.into_runtime()?;
+            // openpi turns EMA off for LoRA too; here the EMA checkpoint would hold the trained tensors only.
+            if self.optim.ema.is_some() {
+                return Err("optim.ema cannot be combined with [lora] (openpi turns EMA off for LoRA)".into());
+            }
+        }
         Ok(())
+    }
+
+    /// The `[lora]` section as the model's adapter settings (None: no LoRA).
+    pub fn lora_config(&self) -> Result<Option<LoraConfig>> {
+        self.lora
+            .as_ref()
+            .map(|l| l.into_runtime().map_err(TrainError::Config))
+            .transpose()
     }
 
     /// Gradient-accumulation steps and per-micro-batch VL samples for `world` ranks.

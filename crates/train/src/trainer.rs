@@ -221,14 +221,19 @@ fn load_tensors(path: &Path, device: &Device) -> Result<HashMap<String, Tensor>>
 }
 
 /// The trainable variables of a policy, sorted by name (so that every process and every resume reduces
-/// and clips over them in the same order).
+/// and clips over them in the same order). Under LoRA the LLM's frozen weights are left out: they get no
+/// gradient and no optimizer moments ([`PolicyBundle::is_trainable`]).
 pub fn params_of(bundle: &PolicyBundle) -> Result<Vec<(String, Var)>> {
     let vars = bundle
         .varmap
         .data()
         .lock()
         .map_err(|_| TrainError::Config("the policy's variable map is poisoned".into()))?;
-    let mut params: Vec<(String, Var)> = vars.iter().map(|(n, v)| (n.clone(), v.clone())).collect();
+    let mut params: Vec<(String, Var)> = vars
+        .iter()
+        .filter(|(n, _)| bundle.is_trainable(n))
+        .map(|(n, v)| (n.clone(), v.clone()))
+        .collect();
     params.sort_by(|a, b| a.0.cmp(&b.0));
     Ok(params)
 }
@@ -284,7 +289,7 @@ impl Trainer {
             Some(n) => parsed.with_normalization(n)?.to_json(),
             None => norm_stats,
         };
-        Self::check_policy(&recipe, &bundle.policy)?;
+        Self::check_policy(&recipe, &bundle)?;
 
         let params = params_of(&bundle)?;
         let mut opt = AdamW::new(params, recipe.optim.adamw())?;
@@ -398,9 +403,11 @@ impl Trainer {
 
     /// The policy a fresh run starts from, and the norm stats its init checkpoint carries.
     fn initial_policy(recipe: &TrainRecipe, device: &Device) -> Result<(PolicyBundle, Option<String>)> {
+        let lora = recipe.lora_config()?;
         if let Some(from) = &recipe.init.checkpoint {
             let dir = resolve_checkpoint(from)?;
-            let bundle = PolicyBundle::load(&dir, device)?;
+            // A plain checkpoint gets fresh adapters; a LoRA one must have the recipe's.
+            let bundle = PolicyBundle::load_lora(&dir, lora, recipe.seed, device)?;
             let stats = dir.join("norm_stats.json");
             let stats = if stats.exists() {
                 Some(read_text(&stats)?)
@@ -411,7 +418,8 @@ impl Trainer {
         }
         let mut cfg = preset_config(&recipe.preset)?;
         cfg.state_input = recipe.state_input.unwrap_or(false);
-        let mut bundle = PolicyBundle::init_config(cfg, recipe.init.vlm.as_deref(), recipe.seed, device)?;
+        let mut bundle =
+            PolicyBundle::init_lora(cfg, recipe.init.vlm.as_deref(), lora, recipe.seed, device)?;
         let cfg = &mut bundle.policy.cfg;
         cfg.action_hz = recipe.action_hz;
         if let Some(a) = recipe.suffix_attention {
@@ -421,9 +429,17 @@ impl Trainer {
         Ok((bundle, None))
     }
 
-    /// The recipe must agree with the policy it trains (a chain cannot change rate or horizon midway).
-    fn check_policy(recipe: &TrainRecipe, policy: &BridgePolicy) -> Result<()> {
-        let cfg = &policy.cfg;
+    /// The recipe must agree with the policy it trains (a chain cannot change rate or horizon midway, a
+    /// resumed run its adapters).
+    fn check_policy(recipe: &TrainRecipe, bundle: &PolicyBundle) -> Result<()> {
+        let lora = recipe.lora_config()?;
+        if lora != bundle.lora {
+            return Err(TrainError::Config(format!(
+                "the recipe's [lora] is {lora:?} but the policy's adapters are {:?}",
+                bundle.lora
+            )));
+        }
+        let cfg = &bundle.policy.cfg;
         let mismatch = |what: &str, recipe_v: String, policy_v: String| {
             TrainError::Config(format!(
                 "the recipe's {what} is {recipe_v} but the policy's is {policy_v}"

@@ -67,6 +67,11 @@ impl Linear {
         }
     }
 
+    /// The bias, (out), if the layer has one.
+    pub fn bias(&self) -> Option<&Tensor> {
+        self.bias.as_ref()
+    }
+
     /// Packs the weight for inference products on the CPU ([`PackedLinear`]) and drops this layer's
     /// handle on the tensor, unless it is (or derives from) a variable being trained, or our kernel
     /// does not run it. Returns whether the layer is now packed. (A weight shared with another

@@ -12,6 +12,9 @@
 //! path), and in bf16 inside an [`autocast`] scope (mixed-precision training on GPUs). Which CPU
 //! kernels run is chosen once per process from the CPU's features ([`cpu_kernels`]).
 //!
+//! [`LoraLinear`] is a [`Linear`] that can carry a trainable low-rank adapter beside its frozen weight
+//! (LoRA fine-tuning of the LLM); without one it is its `Linear`.
+//!
 //! Two fusions candle has no form of run on the CPU whether tracked or not: a linear layer's bias is
 //! added in the GEMM's store ([`gemm::matmul_bias`]), and the SwiGLU gate `silu(g) ⊙ u` is one pass
 //! ([`silu_mul`]).
@@ -22,6 +25,7 @@ pub mod cpu_kernels;
 mod exp;
 pub mod gemm;
 pub mod linear;
+pub mod lora;
 pub mod mlp;
 pub mod rms_norm;
 pub mod rotary;
@@ -33,6 +37,7 @@ pub use attention::{causal_mask, scaled_dot_product_attention};
 pub use autocast::{AutocastGuard, autocast};
 pub use gemm::{matmul, matmul_bias};
 pub use linear::{Linear, pack_all};
+pub use lora::{LoraConfig, LoraLinear, LoraTarget, pack_all_lora};
 pub use mlp::SwiGlu;
 pub use rms_norm::RmsNorm;
 pub use rotary::RotaryTable;

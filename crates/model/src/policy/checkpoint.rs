@@ -5,6 +5,15 @@
 //! expert under `action.*`), `tokenizer.json` and `tokenizer_config.json` (with the chat template),
 //! `preprocessor_config.json`, and `norm_stats.json` once statistics exist. Training adds its resume state
 //! next to these.
+//!
+//! A LoRA policy also holds `lora.json` ([`LoraConfig`]), and `model.safetensors` its adapters beside the base
+//! weights, under each adapted layer's own prefix (`model.layers.0.self_attn.q_proj.lora_a`, `.lora_b`).
+//! Following openpi's freeze filter (`.*llm.*` but not `.*lora.*`), LoRA freezes the LLM's own weights
+//! (`model.*`, `lm_head.*`: embeddings, norms and projections) and trains its adapters, the vision tower
+//! (`visual.*`) and the action expert (`action.*`). A frozen weight is still a variable (so it is saved and
+//! loaded), but the model holds it detached: no gradient is computed for it, and the optimizer never sees
+//! it. [`inference_policy`] merges the adapters into the base weights as it loads, so serving a LoRA policy
+//! costs nothing extra.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -16,6 +25,8 @@ use candle_nn::{Init, VarBuilder, VarMap};
 use serde_json::json;
 
 use super::model::{BridgePolicy, PolicyConfig};
+use crate::layers::LoraConfig;
+use crate::layers::lora::is_adapter_name;
 use super::tokenizer::{SMALL_CHAT_TEMPLATE, small_chat_tokenizer};
 use crate::error::{ModelError, Result};
 use crate::qwen2_5_vl::chat::{ChatTokenizer, find_template};
@@ -29,17 +40,25 @@ use crate::qwen2_5_vl::processor::ImageProcessor;
 /// layers packed for inference ([`crate::qwen2_5_vl::Qwen25Vl::pack_for_inference`]).
 pub fn inference_policy(dir: &Path, device: &Device) -> Result<BridgePolicy> {
     let (cfg, vlm, chat, processor) = read_folder(dir)?;
+    let lora = read_lora(dir)?;
     let weights = dir.join("model.safetensors");
     // SAFETY: a read-only map of the checkpoint's own file.
     let vb = unsafe { VarBuilder::from_mmaped_safetensors(&[&weights], DType::F32, device)? };
+    let missing = |e: candle_core::Error| match e {
+        candle_core::Error::CannotFindTensor { path } => ModelError::MissingWeight {
+            name: path,
+            folder: dir.to_path_buf(),
+        },
+        e => e.into(),
+    };
     let mut policy =
-        BridgePolicy::new(vb, &vlm, NameLayout::Flat, cfg, chat, processor).map_err(|e| match e {
-            candle_core::Error::CannotFindTensor { path } => ModelError::MissingWeight {
-                name: path,
-                folder: dir.to_path_buf(),
-            },
-            e => e.into(),
-        })?;
+        BridgePolicy::new(vb.clone(), &vlm, NameLayout::Flat, cfg, chat, processor).map_err(missing)?;
+    if let Some(lora) = &lora {
+        let text = &mut policy.vlm.text;
+        text.attach_lora(vb.pp(NameLayout::Flat.text_prefix()), lora)
+            .map_err(missing)?;
+        text.merge_lora()?;
+    }
     policy.vlm.pack_for_inference()?;
     Ok(policy)
 }
@@ -59,6 +78,61 @@ pub fn random_inference_policy(preset: &str, device: &Device) -> Result<BridgePo
     Ok(policy)
 }
 
+/// How many parameters a policy has, and how many of them train.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ParameterCount {
+    pub total: usize,
+    pub trainable: usize,
+}
+
+/// [`ParameterCount`] of a preset with `lora`'s adapters (None: no LoRA), from the shapes alone: every
+/// weight is a broadcast view of one zero, so `bridge-4b` is counted without its 16 GB.
+pub fn parameter_count(preset: &str, lora: Option<&LoraConfig>) -> Result<ParameterCount> {
+    let cfg = preset_config(preset)?;
+    let vlm = Qwen25VlConfig::preset(preset).unwrap_or_else(Qwen25VlConfig::tiny);
+    let chat = small_chat_tokenizer(&vlm)?;
+    let shapes = ShapeCounter::default();
+    let vb = VarBuilder::from_backend(Box::new(shapes.clone()), DType::F32, Device::Cpu);
+    let mut policy = BridgePolicy::new(vb.clone(), &vlm, NameLayout::Flat, cfg, chat, ImageProcessor::default())?;
+    if let Some(lora) = lora {
+        policy
+            .vlm
+            .text
+            .attach_lora(vb.pp(NameLayout::Flat.text_prefix()), lora)?;
+    }
+    let seen = shapes
+        .0
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("shape counter lock poisoned".into()))?;
+    let trains = |name: &str| lora.is_none() || !frozen_by_lora(name);
+    Ok(ParameterCount {
+        total: seen.values().sum(),
+        trainable: seen.iter().filter(|(n, _)| trains(n)).map(|(_, c)| c).sum(),
+    })
+}
+
+/// A backend that records each variable's element count and hands out a broadcast zero of its shape.
+#[derive(Clone, Default)]
+struct ShapeCounter(std::sync::Arc<std::sync::Mutex<HashMap<String, usize>>>);
+
+impl SimpleBackend for ShapeCounter {
+    fn get(&self, s: Shape, name: &str, _: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+        self.0
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("shape counter lock poisoned".into()))?
+            .insert(name.to_string(), s.elem_count());
+        Tensor::zeros((), dtype, dev)?.broadcast_as(s)
+    }
+
+    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
+        candle_core::bail!("variable {name} needs a shape")
+    }
+
+    fn contains_tensor(&self, _: &str) -> bool {
+        false
+    }
+}
+
 /// A preset's policy configuration, or an error naming the unknown preset.
 pub fn preset_config(preset: &str) -> Result<PolicyConfig> {
     PolicyConfig::preset(preset).ok_or_else(|| ModelError::InvalidConfig {
@@ -66,6 +140,39 @@ pub fn preset_config(preset: &str) -> Result<PolicyConfig> {
         field: "preset".into(),
         reason: format!("unknown preset {preset:?} (expected tiny, sim-s or bridge-4b)"),
     })
+}
+
+/// The name of a LoRA policy's adapter settings in its folder.
+pub const LORA_FILE: &str = "lora.json";
+
+/// A folder's `lora.json`, if it has one (a policy without adapters has none).
+pub fn read_lora(dir: &Path) -> Result<Option<LoraConfig>> {
+    let path = dir.join(LORA_FILE);
+    if !path.exists() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&path).map_err(|e| io(&path, e))?;
+    let lora: LoraConfig = serde_json::from_str(&text).map_err(|error| ModelError::Json {
+        path: path.clone(),
+        error,
+    })?;
+    if lora.rank == 0 {
+        return Err(ModelError::InvalidConfig {
+            path,
+            field: "rank".into(),
+            reason: "must be at least 1".into(),
+        });
+    }
+    Ok(Some(lora))
+}
+
+/// With LoRA on, whether a variable is one of the LLM's own (frozen) weights rather than an adapter, the
+/// vision tower or the action expert (see the module doc).
+fn frozen_by_lora(name: &str) -> bool {
+    let llm = [NameLayout::Flat.text_prefix(), "lm_head"]
+        .iter()
+        .any(|p| name.strip_prefix(p).is_some_and(|rest| rest.starts_with('.')));
+    llm && !is_adapter_name(name)
 }
 
 /// The configs, tokenizer and image processor of a checkpoint folder.
@@ -85,9 +192,13 @@ fn read_folder(dir: &Path) -> Result<(PolicyConfig, Qwen25VlConfig, ChatTokenize
 /// A policy with its trainable variables and what a checkpoint folder needs to rebuild it.
 pub struct PolicyBundle {
     pub policy: BridgePolicy,
+    /// Every variable, frozen ones included (what the checkpoint holds); [`PolicyBundle::is_trainable`]
+    /// says which ones train.
     pub varmap: VarMap,
     pub vlm_config: Qwen25VlConfig,
     pub chat_template: String,
+    /// The LLM's adapters (None: no LoRA, everything trains).
+    pub lora: Option<LoraConfig>,
 }
 
 fn io(path: &Path, error: std::io::Error) -> ModelError {
@@ -160,9 +271,23 @@ fn preprocessor_json(p: &ImageProcessor) -> serde_json::Value {
 /// A [`VarMap`] whose new variables are drawn from a counter RNG keyed by `(seed, name)` with the
 /// distribution each layer asks for (candle's CPU RNG cannot be seeded), so that a fresh policy is the same
 /// on every run and every rank.
+///
+/// With `freeze`, the LLM's own weights are handed out detached ([`frozen_by_lora`]): the same storage as
+/// the variable, so loading and [`Var::set`] reach the model, but untracked, so no gradient is computed.
 struct SeededVarMap {
     varmap: VarMap,
     seed: u64,
+    freeze: bool,
+}
+
+impl SeededVarMap {
+    fn hand_out(&self, name: &str, var: &Var) -> Tensor {
+        if self.freeze && frozen_by_lora(name) {
+            var.as_tensor().detach()
+        } else {
+            var.as_tensor().clone()
+        }
+    }
 }
 
 /// FNV-1a: a stable hash of a variable's name.
@@ -216,13 +341,13 @@ impl SimpleBackend for SeededVarMap {
             if v.shape() != &s {
                 candle_core::bail!("variable {name}: shape {:?}, asked for {:?}", v.shape(), s);
             }
-            return Ok(v.as_tensor().clone());
+            return Ok(self.hand_out(name, v));
         }
         let mut rng = CounterRng::from_seed(self.seed ^ name_hash(name));
         let values = seeded_init(&s, h, &mut rng);
         let var = Var::from_tensor(&Tensor::from_vec(values, s, dev)?.to_dtype(dtype)?)?;
         vars.insert(name.to_string(), var.clone());
-        Ok(var.as_tensor().clone())
+        Ok(self.hand_out(name, &var))
     }
 
     fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
@@ -234,29 +359,51 @@ impl SimpleBackend for SeededVarMap {
     }
 }
 
+/// What a bundle is built from besides its weights.
+struct Parts {
+    cfg: PolicyConfig,
+    vlm_config: Qwen25VlConfig,
+    chat: ChatTokenizer,
+    chat_template: String,
+    processor: ImageProcessor,
+}
+
 impl PolicyBundle {
-    fn build(
-        cfg: PolicyConfig,
-        vlm_config: Qwen25VlConfig,
-        chat: ChatTokenizer,
-        chat_template: String,
-        processor: ImageProcessor,
-        seed: u64,
-        device: &Device,
-    ) -> Result<Self> {
+    fn build(parts: Parts, lora: Option<LoraConfig>, seed: u64, device: &Device) -> Result<Self> {
+        let Parts {
+            cfg,
+            vlm_config,
+            chat,
+            chat_template,
+            processor,
+        } = parts;
         let varmap = VarMap::new();
         let backend = SeededVarMap {
             varmap: varmap.clone(),
             seed,
+            freeze: lora.is_some(),
         };
         let vb = VarBuilder::from_backend(Box::new(backend), DType::F32, device.clone());
-        let policy = BridgePolicy::new(vb, &vlm_config, NameLayout::Flat, cfg, chat, processor)?;
+        let mut policy = BridgePolicy::new(vb.clone(), &vlm_config, NameLayout::Flat, cfg, chat, processor)?;
+        if let Some(lora) = &lora {
+            policy
+                .vlm
+                .text
+                .attach_lora(vb.pp(NameLayout::Flat.text_prefix()), lora)?;
+        }
         Ok(PolicyBundle {
             policy,
             varmap,
             vlm_config,
             chat_template,
+            lora,
         })
+    }
+
+    /// Whether the variable `name` trains: every one without LoRA; with LoRA all but the LLM's own
+    /// weights (see the module doc).
+    pub fn is_trainable(&self, name: &str) -> bool {
+        self.lora.is_none() || !frozen_by_lora(name)
     }
 
     /// A fresh policy of a preset: random weights, or the VLM's weights, tokenizer, template and image
@@ -278,20 +425,30 @@ impl PolicyBundle {
         seed: u64,
         device: &Device,
     ) -> Result<Self> {
+        Self::init_lora(cfg, vlm_folder, None, seed, device)
+    }
+
+    /// [`PolicyBundle::init_config`] with LoRA adapters on the LLM (fresh: the outputs are the base's).
+    pub fn init_lora(
+        cfg: PolicyConfig,
+        vlm_folder: Option<&Path>,
+        lora: Option<LoraConfig>,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self> {
         let preset = cfg.preset.clone();
         let preset = preset.as_str();
         let Some(folder) = vlm_folder else {
             let vlm = Qwen25VlConfig::preset(preset).unwrap_or_else(Qwen25VlConfig::tiny);
             let chat = small_chat_tokenizer(&vlm)?;
-            return Self::build(
+            let parts = Parts {
                 cfg,
-                vlm,
+                vlm_config: vlm,
                 chat,
-                SMALL_CHAT_TEMPLATE.into(),
-                ImageProcessor::default(),
-                seed,
-                device,
-            );
+                chat_template: SMALL_CHAT_TEMPLATE.into(),
+                processor: ImageProcessor::default(),
+            };
+            return Self::build(parts, lora, seed, device);
         };
         let vlm = Qwen25VlConfig::from_file(&folder.join("config.json"))?;
         let chat = ChatTokenizer::from_folder(folder)?;
@@ -302,7 +459,14 @@ impl PolicyBundle {
         } else {
             ImageProcessor::default()
         };
-        let bundle = Self::build(cfg, vlm, chat, template, processor, seed, device)?;
+        let parts = Parts {
+            cfg,
+            vlm_config: vlm,
+            chat,
+            chat_template: template,
+            processor,
+        };
+        let bundle = Self::build(parts, lora, seed, device)?;
         bundle.load_vlm_weights(folder)?;
         Ok(bundle)
     }
@@ -318,7 +482,7 @@ impl PolicyBundle {
             .any(|(n, _)| n.starts_with("model.language_model.") || n.starts_with("model.visual."));
         // The policy's names are the hub's flat ones; a nested folder stores the same tensors elsewhere.
         self.copy_weights(&st, folder, |name| {
-            if name.starts_with("action.") {
+            if name.starts_with("action.") || is_adapter_name(name) {
                 None
             } else if nested && name.starts_with("visual.") {
                 Some(format!("model.{name}"))
@@ -395,6 +559,12 @@ impl PolicyBundle {
                 reason: e.to_string(),
             })?;
         std::fs::write(&tok_path, tok).map_err(|e| io(&tok_path, e))?;
+        if let Some(lora) = &self.lora {
+            write_json(
+                &dir.join(LORA_FILE),
+                &serde_json::to_value(lora).unwrap_or_default(),
+            )?;
+        }
         if let Some(stats) = norm_stats {
             let path = dir.join("norm_stats.json");
             std::fs::write(&path, stats).map_err(|e| io(&path, e))?;
@@ -413,15 +583,43 @@ impl PolicyBundle {
         Ok(())
     }
 
-    /// Rebuilds a policy from a checkpoint folder; every tensor must be present with its shape.
+    /// Rebuilds a policy from a checkpoint folder, with the adapters its `lora.json` names; every tensor
+    /// must be present with its shape.
     pub fn load(dir: &Path, device: &Device) -> Result<Self> {
+        let lora = read_lora(dir)?;
+        Self::load_lora(dir, lora, 0, device)
+    }
+
+    /// [`PolicyBundle::load`] with the adapters `lora` asks for: the folder's own (as [`PolicyBundle::load`]),
+    /// or fresh ones drawn from `seed` on a folder without adapters (LoRA fine-tuning of a fully trained
+    /// policy). A folder whose adapters differ from `lora` (or that has adapters when `lora` is None) is an
+    /// error naming its `lora.json`: its adapters cannot be dropped or reshaped silently.
+    pub fn load_lora(dir: &Path, lora: Option<LoraConfig>, seed: u64, device: &Device) -> Result<Self> {
         let (cfg, vlm, chat, processor) = read_folder(dir)?;
+        let own = read_lora(dir)?;
+        if own.is_some() && own != lora {
+            return Err(ModelError::InvalidConfig {
+                path: dir.join(LORA_FILE),
+                field: "lora".into(),
+                reason: format!("the checkpoint's adapters {own:?} differ from the ones asked for, {lora:?}"),
+            });
+        }
         let (template, _) = find_template(dir)?;
-        let bundle = Self::build(cfg, vlm, chat, template, processor, 0, device)?;
+        let parts = Parts {
+            cfg,
+            vlm_config: vlm,
+            chat,
+            chat_template: template,
+            processor,
+        };
+        let fresh_adapters = own.is_none();
+        let bundle = Self::build(parts, lora, seed, device)?;
         let weights = dir.join("model.safetensors");
         // SAFETY: as above, a read-only map of the checkpoint's own file.
         let st = unsafe { candle_core::safetensors::MmapedSafetensors::new(&weights)? };
-        bundle.copy_weights(&st, dir, |name| Some(name.to_string()))?;
+        bundle.copy_weights(&st, dir, |name| {
+            (!(fresh_adapters && is_adapter_name(name))).then(|| name.to_string())
+        })?;
         Ok(bundle)
     }
 }

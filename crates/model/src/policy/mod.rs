@@ -12,7 +12,9 @@ pub mod model;
 pub mod suffix;
 pub mod tokenizer;
 
-pub use checkpoint::{PolicyBundle, inference_policy, preset_config, random_inference_policy};
+pub use checkpoint::{
+    ParameterCount, PolicyBundle, inference_policy, parameter_count, preset_config, random_inference_policy,
+};
 pub use expert::{ActionExpert, ExpertDims, ExpertLayer};
 pub use flow::{FlowLoss, PrefixContext, SuffixModel};
 pub use infer::{ChunkRequest, PredictedChunk};

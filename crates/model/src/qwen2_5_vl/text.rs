@@ -8,12 +8,18 @@
 //! rotary), [`attend`] over any K/V and mask, [`DecoderLayer::post_attention`] (output projection,
 //! residual, MLP) — so a Mixture-of-Transformers partner (the action expert) can compute its own
 //! q/k/v with its own weights and attend jointly with the prefix K/V kept in a [`KvCache`].
+//!
+//! [`TextModel::attach_lora`] puts LoRA adapters on the decoder's projections (`lora_a`/`lora_b` under each
+//! projection's own prefix, as `layers.0.self_attn.q_proj.lora_a`); [`TextModel::merge_lora`] folds them in.
 
 use candle_core::{Result, Tensor};
 use candle_nn::{Embedding, Init, VarBuilder};
 
 use super::config::TextConfig;
-use crate::layers::{Linear, RmsNorm, RotaryTable, SwiGlu, pack_all, scaled_dot_product_attention};
+use crate::layers::{
+    Linear, LoraConfig, LoraLinear, LoraTarget, RmsNorm, RotaryTable, SwiGlu, pack_all_lora,
+    scaled_dot_product_attention,
+};
 
 /// K and V of one layer, `(b, kv_heads, s, head_dim)` each.
 #[derive(Debug, Clone)]
@@ -65,10 +71,10 @@ impl KvCache {
 /// The attention projections of one layer.
 #[derive(Debug, Clone)]
 pub struct TextAttention {
-    q_proj: Linear,
-    k_proj: Linear,
-    v_proj: Linear,
-    o_proj: Linear,
+    q_proj: LoraLinear,
+    k_proj: LoraLinear,
+    v_proj: LoraLinear,
+    o_proj: LoraLinear,
     num_heads: usize,
     num_kv_heads: usize,
     head_dim: usize,
@@ -79,10 +85,10 @@ impl TextAttention {
         let (h, hd) = (cfg.hidden_size, cfg.head_dim());
         let (nh, nkv) = (cfg.num_attention_heads, cfg.num_key_value_heads);
         Ok(Self {
-            q_proj: Linear::new(vb.pp("q_proj"), h, nh * hd, true)?,
-            k_proj: Linear::new(vb.pp("k_proj"), h, nkv * hd, true)?,
-            v_proj: Linear::new(vb.pp("v_proj"), h, nkv * hd, true)?,
-            o_proj: Linear::new(vb.pp("o_proj"), nh * hd, h, false)?,
+            q_proj: LoraLinear::new(vb.pp("q_proj"), h, nh * hd, true)?,
+            k_proj: LoraLinear::new(vb.pp("k_proj"), h, nkv * hd, true)?,
+            v_proj: LoraLinear::new(vb.pp("v_proj"), h, nkv * hd, true)?,
+            o_proj: LoraLinear::new(vb.pp("o_proj"), nh * hd, h, false)?,
             num_heads: nh,
             num_kv_heads: nkv,
             head_dim: hd,
@@ -91,6 +97,16 @@ impl TextAttention {
 
     pub fn head_dim(&self) -> usize {
         self.head_dim
+    }
+
+    /// The four projections with the [`LoraTarget`] each is.
+    pub fn projections_mut(&mut self) -> [(LoraTarget, &mut LoraLinear); 4] {
+        [
+            (LoraTarget::QProj, &mut self.q_proj),
+            (LoraTarget::KProj, &mut self.k_proj),
+            (LoraTarget::VProj, &mut self.v_proj),
+            (LoraTarget::OProj, &mut self.o_proj),
+        ]
     }
 }
 
@@ -123,12 +139,41 @@ impl DecoderLayer {
         })
     }
 
-    /// Packs the layer's projections for inference ([`Linear::pack_for_inference`]); returns how
+    /// Packs the layer's projections for inference ([`LoraLinear::pack_for_inference`]); returns how
     /// many were packed.
     pub fn pack_for_inference(&mut self) -> Result<usize> {
         let a = &mut self.self_attn;
-        let attention = pack_all(&mut [&mut a.q_proj, &mut a.k_proj, &mut a.v_proj, &mut a.o_proj])?;
+        let attention = pack_all_lora(&mut [&mut a.q_proj, &mut a.k_proj, &mut a.v_proj, &mut a.o_proj])?;
         Ok(attention + self.mlp.pack_for_inference()?)
+    }
+
+    /// Every projection with its target and its prefix under the layer (`self_attn` or `mlp`).
+    pub fn projections_mut(&mut self) -> impl Iterator<Item = (&'static str, LoraTarget, &mut LoraLinear)> {
+        let attention = self.self_attn.projections_mut().into_iter().map(|(t, l)| ("self_attn", t, l));
+        let mlp = self.mlp.projections_mut().into_iter().map(|(t, l)| ("mlp", t, l));
+        attention.chain(mlp)
+    }
+
+    /// Attaches an adapter to each projection `lora` targets, from `vb` (the layer's prefix); returns how
+    /// many.
+    pub fn attach_lora(&mut self, vb: &VarBuilder, lora: &LoraConfig) -> Result<usize> {
+        let mut attached = 0;
+        for (module, target, layer) in self.projections_mut() {
+            if lora.targets(target) {
+                layer.attach(vb.pp(module).pp(target.name()), lora.rank, lora.alpha)?;
+                attached += 1;
+            }
+        }
+        Ok(attached)
+    }
+
+    /// Folds every adapter into its base weight ([`LoraLinear::merge`]); returns how many.
+    pub fn merge_lora(&mut self) -> Result<usize> {
+        let mut merged = 0;
+        for (_, _, layer) in self.projections_mut() {
+            merged += usize::from(layer.merge()?);
+        }
+        Ok(merged)
     }
 
     /// `x: (b, s, hidden)` -> rotated `q: (b, h, s, d)` and `k, v: (b, h_kv, s, d)`.
@@ -226,6 +271,25 @@ impl TextModel {
 
     pub fn layers(&self) -> &[DecoderLayer] {
         &self.layers
+    }
+
+    /// Attaches LoRA adapters to the decoder's projections that `lora` targets, loading (or, from a
+    /// `VarMap`, creating) them from `vb`, the LLM's prefix as in [`TextModel::new`]; returns how many.
+    pub fn attach_lora(&mut self, vb: VarBuilder, lora: &LoraConfig) -> Result<usize> {
+        let mut attached = 0;
+        for (i, layer) in self.layers.iter_mut().enumerate() {
+            attached += layer.attach_lora(&vb.pp("layers").pp(i), lora)?;
+        }
+        Ok(attached)
+    }
+
+    /// Folds every adapter into its base weight (for inference and export); returns how many.
+    pub fn merge_lora(&mut self) -> Result<usize> {
+        let mut merged = 0;
+        for layer in &mut self.layers {
+            merged += layer.merge_lora()?;
+        }
+        Ok(merged)
     }
 
     /// `ids: (b, s)` u32 -> `(b, s, hidden)`.

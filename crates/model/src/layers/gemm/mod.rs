@@ -303,9 +303,17 @@ fn f32_operands<'a>(s1: &'a CpuStorage, s2: &'a CpuStorage) -> Result<(&'a [f32]
     }
 }
 
-/// `∂a = g · bᵀ`, `∂b = aᵀ · g`, both through [`matmul`] on transposed views (no copies).
-fn product_grads(a: &Tensor, b: &Tensor, grad: &Tensor) -> candle_core::Result<(Tensor, Tensor)> {
-    Ok((matmul(grad, &b.t()?)?, matmul(&a.t()?, grad)?))
+/// `∂a = g · bᵀ`, `∂b = aᵀ · g`, both through [`matmul`] on transposed views (no copies), each only for
+/// an operand a gradient flows to: an untracked one (a frozen weight under LoRA, the input pixels) would
+/// cost a product and a weight-sized tensor in the gradient store that nothing reads.
+fn product_grads(
+    a: &Tensor,
+    b: &Tensor,
+    grad: &Tensor,
+) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
+    let grad_a = a.track_op().then(|| matmul(grad, &b.t()?)).transpose()?;
+    let grad_b = b.track_op().then(|| matmul(&a.t()?, grad)).transpose()?;
+    Ok((grad_a, grad_b))
 }
 
 impl candle_core::CustomOp2 for Gemm {
@@ -333,8 +341,7 @@ impl candle_core::CustomOp2 for Gemm {
         _res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>)> {
-        let (grad_a, grad_b) = product_grads(a, b, grad)?;
-        Ok((Some(grad_a), Some(grad_b)))
+        product_grads(a, b, grad)
     }
 }
 
@@ -378,13 +385,16 @@ impl candle_core::CustomOp3 for GemmBias {
         &self,
         a: &Tensor,
         b: &Tensor,
-        _bias: &Tensor,
+        bias: &Tensor,
         _res: &Tensor,
         grad: &Tensor,
     ) -> candle_core::Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let (grad_a, grad_b) = product_grads(a, b, grad)?;
-        let grad_bias = crate::layers::rows::sum_leading(grad)?;
-        Ok((Some(grad_a), Some(grad_b), Some(grad_bias)))
+        let grad_bias = bias
+            .track_op()
+            .then(|| crate::layers::rows::sum_leading(grad))
+            .transpose()?;
+        Ok((grad_a, grad_b, grad_bias))
     }
 }
 
