@@ -17,7 +17,9 @@ fn values(n: usize, seed: u64) -> Vec<f64> {
     let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
     (0..n)
         .map(|_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
         })
         .collect()
@@ -38,14 +40,32 @@ fn lora(targets: &[LoraTarget]) -> LoraConfig {
 }
 
 fn max_rel_diff(a: &Tensor, b: &Tensor) -> f64 {
-    let a = a.flatten_all().unwrap().to_dtype(DType::F64).unwrap().to_vec1::<f64>().unwrap();
-    let b = b.flatten_all().unwrap().to_dtype(DType::F64).unwrap().to_vec1::<f64>().unwrap();
+    let a = a
+        .flatten_all()
+        .unwrap()
+        .to_dtype(DType::F64)
+        .unwrap()
+        .to_vec1::<f64>()
+        .unwrap();
+    let b = b
+        .flatten_all()
+        .unwrap()
+        .to_dtype(DType::F64)
+        .unwrap()
+        .to_vec1::<f64>()
+        .unwrap();
     let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
     a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max) / scale
 }
 
 fn bits(t: &Tensor) -> Vec<u32> {
-    t.flatten_all().unwrap().to_vec1::<f32>().unwrap().iter().map(|v| v.to_bits()).collect()
+    t.flatten_all()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap()
+        .iter()
+        .map(|v| v.to_bits())
+        .collect()
 }
 
 /// Sets every adapter's B to nonzero values (a fresh B is zero, which would leave A without a gradient and
@@ -54,7 +74,9 @@ fn train_adapters(bundle: &PolicyBundle) {
     let vars = bundle.varmap.data().lock().unwrap();
     for (i, (name, var)) in vars.iter().enumerate() {
         if name.ends_with(".lora_b") {
-            let v = tensor(var.dims(), 100 + i as u64, DType::F32).affine(0.05, 0.).unwrap();
+            let v = tensor(var.dims(), 100 + i as u64, DType::F32)
+                .affine(0.05, 0.)
+                .unwrap();
             var.set(&v).unwrap();
         }
     }
@@ -66,7 +88,9 @@ fn prompt_logits(policy: &BridgePolicy, views: &[&[u8]]) -> Tensor {
 }
 
 fn view(s: usize, seed: usize) -> Vec<u8> {
-    (0..s * s * 3).map(|i| ((i * 7 + seed * 31) % 251) as u8).collect()
+    (0..s * s * 3)
+        .map(|i| ((i * 7 + seed * 31) % 251) as u8)
+        .collect()
 }
 
 #[test]
@@ -78,7 +102,10 @@ fn a_fresh_adapter_changes_no_output_bit() {
     let names: Vec<String> = adapted.varmap.data().lock().unwrap().keys().cloned().collect();
     // Two decoder layers × seven projections × (A, B), each under its layer's own prefix.
     assert_eq!(names.iter().filter(|n| n.ends_with(".lora_a")).count(), 14);
-    assert!(names.iter().any(|n| n == "model.layers.1.mlp.down_proj.lora_b"), "{names:?}");
+    assert!(
+        names.iter().any(|n| n == "model.layers.1.mlp.down_proj.lora_b"),
+        "{names:?}"
+    );
     let a = view(56, 3);
     let views: [&[u8]; 3] = [&a, &a, &a];
     assert_eq!(
@@ -93,7 +120,10 @@ fn a_fresh_adapter_changes_no_output_bit() {
     let n = Normalizer::new(NormStatsFile::default(), NormMode::Quantile);
     let x = adapted.policy.predict(&req, &n, 7, true).unwrap();
     let y = plain.policy.predict(&req, &n, 7, true).unwrap();
-    assert_eq!((&x[0].eef6d, &x[0].gripper, &x[0].wrist3d), (&y[0].eef6d, &y[0].gripper, &y[0].wrist3d));
+    assert_eq!(
+        (&x[0].eef6d, &x[0].gripper, &x[0].wrist3d),
+        (&y[0].eef6d, &y[0].gripper, &y[0].wrist3d)
+    );
 }
 
 /// `Σ r ⊙ f(x)` and its gradients with respect to x, A and B (vars), W and bias plain tensors.
@@ -113,7 +143,10 @@ fn grads_of(
     let weights = tensor(y.dims(), 6, dtype);
     let grads = (y * weights).unwrap().sum_all().unwrap().backward().unwrap();
     let base_has_grad = grads.get(&w).is_some() || grads.get(&bias).is_some();
-    (vars.iter().map(|v| grads.get(v).unwrap().clone()).collect(), base_has_grad)
+    (
+        vars.iter().map(|v| grads.get(v).unwrap().clone()).collect(),
+        base_has_grad,
+    )
 }
 
 #[test]
@@ -127,7 +160,10 @@ fn adapter_gradients_equal_those_of_the_explicit_composite() {
     // Plain candle ops: y = x · (W + s·B·A)ᵀ + bias.
     let composite = |x: &Tensor, w: &Tensor, bias: &Tensor, a: &Tensor, b: &Tensor| {
         let w_eff = (w + b.matmul(a).unwrap().affine(scale, 0.).unwrap()).unwrap();
-        x.matmul(&w_eff.t().unwrap()).unwrap().broadcast_add(bias).unwrap()
+        x.matmul(&w_eff.t().unwrap())
+            .unwrap()
+            .broadcast_add(bias)
+            .unwrap()
     };
     // f64 runs candle's matmul, f32 our GEMM with its own backward (which also skips the frozen base).
     for (dtype, tol) in [(DType::F64, 1e-13), (DType::F32, 1e-6)] {
@@ -148,18 +184,26 @@ fn policy_loss(policy: &BridgePolicy) -> Tensor {
     let s = policy.cfg.image_size;
     let (a, blank) = (view(s, 1), vec![0u8; s * s * 3]);
     let p0 = policy.prefix(&[&a, &blank, &blank], "open the drawer").unwrap();
-    let (p1, labels) = policy.vl_prefix(&[&a], "what is in the drawer?", "a cup").unwrap();
+    let (p1, labels) = policy
+        .vl_prefix(&[&a], "what is in the drawer?", "a cup")
+        .unwrap();
     let (ctx, hidden) = policy.context_with_hidden(&[p0, p1]).unwrap();
     let mut all_labels = vec![vec![None; hidden.dim(1).unwrap()], labels];
     all_labels[1].resize(hidden.dim(1).unwrap(), None);
     let k = policy.cfg.horizon;
-    let comp = |seed: u64| -> [Tensor; 3] {
-        [6, 12, 2].map(|d| tensor(&[2, k, d], seed + d as u64, DType::F32))
-    };
+    let comp =
+        |seed: u64| -> [Tensor; 3] { [6, 12, 2].map(|d| tensor(&[2, k, d], seed + d as u64, DType::F32)) };
     let tau = Tensor::new(&[0.3f32, 0.7], &Device::Cpu).unwrap();
     let fm = policy
         .suffix
-        .flow_loss(&ctx, &comp(10), &comp(20), &tau, &vec![vec![false; k]; 2], &[ComponentSet::ALL; 2])
+        .flow_loss(
+            &ctx,
+            &comp(10),
+            &comp(20),
+            &tau,
+            &vec![vec![false; k]; 2],
+            &[ComponentSet::ALL; 2],
+        )
         .unwrap();
     let ntp = policy.next_token_loss(&hidden, &all_labels).unwrap();
     (fm.per_draw.mean_all().unwrap() + ntp).unwrap()
@@ -173,9 +217,13 @@ fn gradient_mismatches(bundle: &PolicyBundle) -> (Vec<String>, usize) {
     let mut wrong = Vec::new();
     for (name, var) in vars.iter() {
         let g = grads.get(var.as_tensor());
-        let nonzero = g.is_some_and(|g| g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0);
+        let nonzero =
+            g.is_some_and(|g| g.abs().unwrap().sum_all().unwrap().to_scalar::<f32>().unwrap() > 0.0);
         if bundle.is_trainable(name) != nonzero {
-            wrong.push(format!("{name} (trainable {}, gradient {nonzero})", bundle.is_trainable(name)));
+            wrong.push(format!(
+                "{name} (trainable {}, gradient {nonzero})",
+                bundle.is_trainable(name)
+            ));
         }
     }
     // A clone of a layer holds the very tensors the model multiplies by (the same ids).
@@ -187,7 +235,10 @@ fn gradient_mismatches(bundle: &PolicyBundle) -> (Vec<String>, usize) {
                 if bundle.lora.is_some() {
                     frozen += 1;
                     if t.track_op() || grads.get(t).is_some() {
-                        wrong.push(format!("layer {i} {module}.{} base (frozen) got a gradient", target.name()));
+                        wrong.push(format!(
+                            "layer {i} {module}.{} base (frozen) got a gradient",
+                            target.name()
+                        ));
                     }
                 }
             }
@@ -214,7 +265,11 @@ fn every_adapter_gets_a_gradient_and_the_frozen_base_none() {
         let trainable = vars.keys().filter(|n| adapted.is_trainable(n)).count();
         let adapters = vars.keys().filter(|n| n.contains(".lora_")).count();
         assert_eq!(adapters, adapted.policy.vlm.text.layers().len() * 14, "{preset}");
-        assert!(trainable > adapters && trainable < vars.len(), "{preset}: {trainable} of {}", vars.len());
+        assert!(
+            trainable > adapters && trainable < vars.len(),
+            "{preset}: {trainable} of {}",
+            vars.len()
+        );
     }
 }
 
@@ -228,7 +283,10 @@ fn every_bridge_4b_adapter_gets_a_gradient_on_a_two_layer_clone() {
     let vm = VarMap::new();
     let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
     let mut model = Qwen25Vl::new(vb.clone(), &cfg, NameLayout::Flat).unwrap();
-    let attached = model.text.attach_lora(vb.pp("model"), &lora(&LoraTarget::ALL)).unwrap();
+    let attached = model
+        .text
+        .attach_lora(vb.pp("model"), &lora(&LoraTarget::ALL))
+        .unwrap();
     assert_eq!(attached, 14);
     let adapters: Vec<(String, Var)> = vm
         .data()
@@ -240,14 +298,16 @@ fn every_bridge_4b_adapter_gets_a_gradient_on_a_two_layer_clone() {
         .collect();
     for (i, (name, var)) in adapters.iter().enumerate() {
         if name.ends_with(".lora_b") {
-            var.set(&tensor(var.dims(), i as u64, DType::F32).affine(0.05, 0.).unwrap()).unwrap();
+            var.set(&tensor(var.dims(), i as u64, DType::F32).affine(0.05, 0.).unwrap())
+                .unwrap();
         }
     }
     let ids: Vec<u32> = (0..12).map(|i| 100 + 37 * i).collect();
     let prefix = model.prefix(&ids, None, &[]).unwrap();
     let logits = model.forward_logits(&prefix).unwrap().squeeze(0).unwrap();
     let targets = Tensor::new(&ids[1..], &Device::Cpu).unwrap();
-    let loss = candle_nn::loss::cross_entropy(&logits.narrow(0, 0, ids.len() - 1).unwrap(), &targets).unwrap();
+    let loss =
+        candle_nn::loss::cross_entropy(&logits.narrow(0, 0, ids.len() - 1).unwrap(), &targets).unwrap();
     let grads = loss.backward().unwrap();
     let missing: Vec<&String> = adapters
         .iter()
@@ -273,12 +333,18 @@ fn merged_adapters_give_the_adapted_outputs_and_serve_loads_them() {
     let adapted = prompt_logits(&bundle.policy, &[&view(56, 2)]);
     let mut merged_vlm = bundle.policy.vlm.clone();
     assert_eq!(merged_vlm.text.merge_lora().unwrap(), 6);
-    let prefix = bundle.policy.prefix(&[&view(56, 2)], "put the cup into the bowl").unwrap();
+    let prefix = bundle
+        .policy
+        .prefix(&[&view(56, 2)], "put the cup into the bowl")
+        .unwrap();
     let merged = merged_vlm.forward_logits(&prefix).unwrap();
     // f32: x·Wᵀ + s·(x·Aᵀ)·Bᵀ against x·(W + s·B·A)ᵀ differ by rounding alone.
     let d = max_rel_diff(&merged, &adapted);
     assert!(d < 1e-5, "merged vs adapted: {d}");
-    assert!(max_rel_diff(&base, &adapted) > 1e-3, "the adapters changed nothing");
+    assert!(
+        max_rel_diff(&base, &adapted) > 1e-3,
+        "the adapters changed nothing"
+    );
 
     // A checkpoint keeps `lora.json` and the adapters; the server's loader merges them.
     let dir = tempfile_dir("merge");
@@ -288,7 +354,10 @@ fn merged_adapters_give_the_adapted_outputs_and_serve_loads_them() {
     assert!(!st.contains_key("model.layers.0.self_attn.k_proj.lora_a"));
     let reloaded = PolicyBundle::load(&dir, &dev).unwrap();
     assert_eq!(reloaded.lora, bundle.lora);
-    assert_eq!(bits(&prompt_logits(&reloaded.policy, &[&view(56, 2)])), bits(&adapted));
+    assert_eq!(
+        bits(&prompt_logits(&reloaded.policy, &[&view(56, 2)])),
+        bits(&adapted)
+    );
     let served = inference_policy(&dir, &dev).unwrap();
     let a = view(56, 2);
     let req = [ChunkRequest {
@@ -299,14 +368,26 @@ fn merged_adapters_give_the_adapted_outputs_and_serve_loads_them() {
     let n = Normalizer::new(NormStatsFile::default(), NormMode::Quantile);
     let x = bundle.policy.predict(&req, &n, 3, false).unwrap();
     let y = served.predict(&req, &n, 3, false).unwrap();
-    let diff = x[0].eef6d.iter().zip(&y[0].eef6d).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    let diff = x[0]
+        .eef6d
+        .iter()
+        .zip(&y[0].eef6d)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
     // The same bound as the plain policy's trainable-vs-memory-mapped test (fused kernels there too).
     assert!(diff < 1e-4, "served vs adapted: {diff}");
 
     // A checkpoint's adapters cannot be silently dropped or reshaped.
-    let err = PolicyBundle::load_lora(&dir, None, 0, &dev).err().unwrap().to_string();
+    let err = PolicyBundle::load_lora(&dir, None, 0, &dev)
+        .err()
+        .unwrap()
+        .to_string();
     assert!(err.contains("lora.json"), "{err}");
-    std::fs::write(dir.join("lora.json"), r#"{"rank": 0, "alpha": 1.0, "targets": ["q_proj"]}"#).unwrap();
+    std::fs::write(
+        dir.join("lora.json"),
+        r#"{"rank": 0, "alpha": 1.0, "targets": ["q_proj"]}"#,
+    )
+    .unwrap();
     let err = inference_policy(&dir, &dev).err().unwrap().to_string();
     assert!(err.contains("lora.json") && err.contains("rank"), "{err}");
     std::fs::remove_dir_all(&dir).unwrap();
@@ -327,10 +408,15 @@ fn parameter_counts_match_the_built_policy_and_the_readme() {
         targets: LoraTarget::ALL.to_vec(),
     };
     // The shape-only count against a real bundle's variables.
-    let bundle = PolicyBundle::init_lora(preset_config("tiny").unwrap(), None, Some(all.clone()), 0, &dev).unwrap();
+    let bundle =
+        PolicyBundle::init_lora(preset_config("tiny").unwrap(), None, Some(all.clone()), 0, &dev).unwrap();
     let vars = bundle.varmap.data().lock().unwrap();
     let total: usize = vars.values().map(|v| v.elem_count()).sum();
-    let trainable: usize = vars.iter().filter(|(n, _)| bundle.is_trainable(n)).map(|(_, v)| v.elem_count()).sum();
+    let trainable: usize = vars
+        .iter()
+        .filter(|(n, _)| bundle.is_trainable(n))
+        .map(|(_, v)| v.elem_count())
+        .sum();
     let count = parameter_count("tiny", Some(&all)).unwrap();
     assert_eq!((count.total, count.trainable), (total, trainable));
     for preset in ["sim-s", "bridge-4b"] {
@@ -345,7 +431,11 @@ fn parameter_counts_match_the_built_policy_and_the_readme() {
             t.num_key_value_heads * t.head_dim(),
         );
         let per_layer = 16 * ((h + q) + 2 * (h + kv) + (q + h) + 2 * (h + m) + (m + h));
-        assert_eq!(lora.total, plain.total + t.num_hidden_layers * per_layer, "{preset}");
+        assert_eq!(
+            lora.total,
+            plain.total + t.num_hidden_layers * per_layer,
+            "{preset}"
+        );
         assert!(lora.trainable < plain.total / 2, "{preset}: {lora:?}");
         println!(
             "{preset}: {} parameters, {} trainable at LoRA rank 16 ({} in adapters)",

@@ -527,7 +527,9 @@ impl TrainRecipe {
             lora.into_runtime()?;
             // openpi turns EMA off for LoRA too; here the EMA checkpoint would hold the trained tensors only.
             if self.optim.ema.is_some() {
-                return Err("optim.ema cannot be combined with [lora] (openpi turns EMA off for LoRA)".into());
+                return Err(
+                    "optim.ema cannot be combined with [lora] (openpi turns EMA off for LoRA)".into(),
+                );
             }
         }
         Ok(())

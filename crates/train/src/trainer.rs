@@ -418,8 +418,7 @@ impl Trainer {
         }
         let mut cfg = preset_config(&recipe.preset)?;
         cfg.state_input = recipe.state_input.unwrap_or(false);
-        let mut bundle =
-            PolicyBundle::init_lora(cfg, recipe.init.vlm.as_deref(), lora, recipe.seed, device)?;
+        let mut bundle = PolicyBundle::init_lora(cfg, recipe.init.vlm.as_deref(), lora, recipe.seed, device)?;
         let cfg = &mut bundle.policy.cfg;
         cfg.action_hz = recipe.action_hz;
         if let Some(a) = recipe.suffix_attention {

@@ -39,7 +39,9 @@ pub const LORA_B: &str = "lora_b";
 
 /// Whether a variable name is one of an adapter's matrices.
 pub fn is_adapter_name(name: &str) -> bool {
-    name.rsplit('.').next().is_some_and(|last| last == LORA_A || last == LORA_B)
+    name.rsplit('.')
+        .next()
+        .is_some_and(|last| last == LORA_A || last == LORA_B)
 }
 
 /// A linear layer of the LLM's decoder that can carry an adapter (openpi's `gemma_2b_lora` adapts all seven).
@@ -143,7 +145,14 @@ impl LoraLinear {
         let (out_dim, in_dim) = w.dims2()?;
         // peft: kaiming_uniform_(A, a=√5), gain √(2 / (1 + 5)), bound gain·√(3 / in) = 1 / √in.
         let bound = 1.0 / (in_dim as f64).sqrt();
-        let a = vb.get_with_hints((rank, in_dim), LORA_A, Init::Uniform { lo: -bound, up: bound })?;
+        let a = vb.get_with_hints(
+            (rank, in_dim),
+            LORA_A,
+            Init::Uniform {
+                lo: -bound,
+                up: bound,
+            },
+        )?;
         let b = vb.get_with_hints((out_dim, rank), LORA_B, Init::Const(0.))?;
         self.set_adapter(a, b, alpha / rank as f64);
         Ok(())

@@ -25,10 +25,10 @@ use candle_nn::{Init, VarBuilder, VarMap};
 use serde_json::json;
 
 use super::model::{BridgePolicy, PolicyConfig};
-use crate::layers::LoraConfig;
-use crate::layers::lora::is_adapter_name;
 use super::tokenizer::{SMALL_CHAT_TEMPLATE, small_chat_tokenizer};
 use crate::error::{ModelError, Result};
+use crate::layers::LoraConfig;
+use crate::layers::lora::is_adapter_name;
 use crate::qwen2_5_vl::chat::{ChatTokenizer, find_template};
 use crate::qwen2_5_vl::config::Qwen25VlConfig;
 use crate::qwen2_5_vl::loader::weight_files;
@@ -93,7 +93,14 @@ pub fn parameter_count(preset: &str, lora: Option<&LoraConfig>) -> Result<Parame
     let chat = small_chat_tokenizer(&vlm)?;
     let shapes = ShapeCounter::default();
     let vb = VarBuilder::from_backend(Box::new(shapes.clone()), DType::F32, Device::Cpu);
-    let mut policy = BridgePolicy::new(vb.clone(), &vlm, NameLayout::Flat, cfg, chat, ImageProcessor::default())?;
+    let mut policy = BridgePolicy::new(
+        vb.clone(),
+        &vlm,
+        NameLayout::Flat,
+        cfg,
+        chat,
+        ImageProcessor::default(),
+    )?;
     if let Some(lora) = lora {
         policy
             .vlm

@@ -149,7 +149,11 @@ impl DecoderLayer {
 
     /// Every projection with its target and its prefix under the layer (`self_attn` or `mlp`).
     pub fn projections_mut(&mut self) -> impl Iterator<Item = (&'static str, LoraTarget, &mut LoraLinear)> {
-        let attention = self.self_attn.projections_mut().into_iter().map(|(t, l)| ("self_attn", t, l));
+        let attention = self
+            .self_attn
+            .projections_mut()
+            .into_iter()
+            .map(|(t, l)| ("self_attn", t, l));
         let mlp = self.mlp.projections_mut().into_iter().map(|(t, l)| ("mlp", t, l));
         attention.chain(mlp)
     }
