@@ -24,11 +24,13 @@
 //! - [`vl_mixture`] — vision-language samples of the co-training mixture.
 //! - [`trainer`] — the loop: accumulation, all-reduce, clipping, EMA, non-finite skips, checkpoints, logs.
 //! - [`bench`] — the training-step benchmark with its time split.
+//! - [`memory`] — the memory model of a training step (`bench memory`): peak bytes per rank, broken down.
 
 pub mod bench;
 pub mod checkpoint;
 pub mod distributed;
 pub mod error;
+pub mod memory;
 pub mod metrics;
 #[cfg(feature = "nccl")]
 pub mod nccl;
