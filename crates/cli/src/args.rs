@@ -415,6 +415,8 @@ pub enum BenchCommand {
     Chunk(BenchChunkArgs),
     /// One training step (forward + backward + optimizer).
     TrainStep(BenchTrainStepArgs),
+    /// The predicted peak bytes per rank of one training step, broken down (the memory model).
+    Memory(BenchMemoryArgs),
     /// Policy-server overhead (round trip minus model time) and requests/s over loopback, optionally
     /// against openpi's Python server design around an equally cheap policy in the same run.
     Serve(BenchServeArgs),
@@ -502,6 +504,36 @@ pub struct BenchTrainStepArgs {
     pub precision: Precision,
     #[arg(long, default_value_t = 5)]
     pub iters: usize,
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchMemoryArgs {
+    #[arg(long)]
+    pub preset: String,
+    /// Action samples per rank (one micro-batch).
+    #[arg(long)]
+    pub batch: usize,
+    /// Draws per prefix (the paper's 4).
+    #[arg(long, default_value_t = 4)]
+    pub kv_repeat: usize,
+    /// Vision-language samples per rank beside the action samples.
+    #[arg(long, default_value_t = 0)]
+    pub vl_batch: usize,
+    /// `f32`, or `bf16` autocast with f32 master weights.
+    #[arg(long, default_value = "f32")]
+    pub precision: Precision,
+    /// Ranks; above 1 the optimizer state is sharded over them (ZeRO-1, modelled).
+    #[arg(long, default_value_t = 1)]
+    pub world_size: usize,
+    /// Per-layer activation checkpointing (modelled).
+    #[arg(long)]
+    pub checkpointing: bool,
+    /// LoRA rank on the LLM, which is then frozen (modelled).
+    #[arg(long)]
+    pub lora: Option<usize>,
+    /// Only the JSON line (otherwise a table first).
     #[arg(long)]
     pub json: bool,
 }

@@ -125,6 +125,15 @@ impl Breakdown {
     }
 }
 
+/// The peak of each phase of the step.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct PhasePeaks {
+    /// The end of the backward pass: the whole graph, the gradients, the backward's transients.
+    pub backward: u64,
+    /// AdamW: the gradients and the update's temporaries of the largest parameter.
+    pub optimizer: u64,
+}
+
 /// Parameter counts.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
 pub struct ParamCounts {
@@ -145,8 +154,10 @@ pub struct MemoryEstimate {
     /// `activations` by part of the model (`inputs`, `vision`, `prefix`, `llm`, `kv_repeat`, `suffix`,
     /// `expert`, `loss`, `vl`).
     pub activation_parts: BTreeMap<String, u64>,
-    /// Which phase has the peak: `backward` (graph + gradients) or `optimizer`.
+    /// Which phase has the peak: `backward` (graph + gradients) or `optimizer` (then `activations` is 0:
+    /// the graph is gone, and `activation_parts` describe the backward phase).
     pub peak_phase: String,
+    pub phase_peaks: PhasePeaks,
     pub params: ParamCounts,
     pub prefix_tokens: usize,
     /// Suffix tokens per draw (3 blocks × horizon) and draws per rank (batch × kv_repeat).
@@ -746,7 +757,13 @@ pub fn estimate(policy: &PolicyConfig, vlm: &Qwen25VlConfig, cfg: &MemoryConfig)
         .map(Param::elems)
         .sum::<u64>()
         + adapters;
-    let largest_param = params.iter().map(Param::elems).max().unwrap_or(0);
+    // The optimizer's largest parameter (a frozen LoRA base is none of its).
+    let largest_param = params
+        .iter()
+        .filter(|p| !frozen(p))
+        .map(Param::elems)
+        .max()
+        .unwrap_or(0);
 
     let compute_bytes: u64 = if bf16 { 2 } else { 4 };
     let n = cfg.world_size as u64;
@@ -791,15 +808,21 @@ pub fn estimate(policy: &PolicyConfig, vlm: &Qwen25VlConfig, cfg: &MemoryConfig)
     // tensors of its size at once (the scaled gradient, the new m and v, the decayed weight, and the
     // denominator's three steps while its first is a temporary of the statement); the gradient norm's f64
     // square needs four.
-    let optimizer_ws = gemm + 4 * 7 * largest_param;
-    let backward = b.activations + backward_ws;
-    let (phase, ws) = if backward >= optimizer_ws {
-        ("backward", backward_ws)
+    // Sharded, a rank updates its 1/N of each parameter.
+    let optimizer_ws = gemm + 4 * 7 * largest_param / n;
+    let states = b.weights + b.master_weights + b.moments + b.gradients;
+    let phase_peaks = PhasePeaks {
+        backward: states + b.activations + backward_ws,
+        optimizer: states + optimizer_ws,
+    };
+    let phase = if phase_peaks.backward >= phase_peaks.optimizer {
+        b.workspace = backward_ws;
+        "backward"
     } else {
         b.activations = 0;
-        ("optimizer", optimizer_ws)
+        b.workspace = optimizer_ws;
+        "optimizer"
     };
-    b.workspace = ws;
 
     let mut modelled_only = Vec::new();
     if cfg.checkpointing {
@@ -816,6 +839,7 @@ pub fn estimate(policy: &PolicyConfig, vlm: &Qwen25VlConfig, cfg: &MemoryConfig)
         breakdown: b,
         activation_parts: t.parts.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
         peak_phase: phase.into(),
+        phase_peaks,
         params: ParamCounts {
             total,
             trainable,

@@ -8,6 +8,7 @@
 //! once would count each other.
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::collections::BTreeMap;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -15,12 +16,12 @@ use bridgevla_actions::ComponentSet;
 use bridgevla_actions::rng::CounterRng;
 use bridgevla_model::layers::autocast;
 use bridgevla_model::policy::tokenizer::small_chat_tokenizer;
-use bridgevla_model::policy::{BridgePolicy, PolicyConfig};
+use bridgevla_model::policy::{BridgePolicy, PolicyBundle, PolicyConfig};
 use bridgevla_model::qwen2_5_vl::config::Qwen25VlConfig;
 use bridgevla_model::qwen2_5_vl::model::NameLayout;
 use bridgevla_model::qwen2_5_vl::processor::ImageProcessor;
 use bridgevla_train::bench::synthetic_samples;
-use bridgevla_train::memory::{MemoryConfig, MemoryEstimate, estimate};
+use bridgevla_train::memory::{MemoryConfig, MemoryEstimate, estimate, estimate_preset, parameters};
 use bridgevla_train::objective::{DrawSettings, VlItem};
 use bridgevla_train::optim::{AdamW, AdamWConfig};
 use bridgevla_train::recipe::Precision;
@@ -189,8 +190,12 @@ fn report(name: &str, e: &MemoryEstimate, m: &Measured) -> f64 {
     ratio
 }
 
+fn one_at_a_time() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn check(name: &str, policy_cfg: &PolicyConfig, vlm: &Qwen25VlConfig, cfg: MemoryConfig) {
-    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let _one = one_at_a_time();
     let cfg = MemoryConfig {
         threads: candle_core::utils::get_num_threads(),
         ..cfg
@@ -305,4 +310,152 @@ fn bridge_4b_two_layer_clone_peak_is_predicted() {
         ..MemoryConfig::default()
     };
     check("bridge-4b 2-layer clone b2 r2", &p, &v, cfg);
+}
+
+#[test]
+fn parameters_are_the_real_models_variables() {
+    let _one = one_at_a_time();
+    for name in ["tiny", "sim-s"] {
+        let bundle = PolicyBundle::init(name, None, &Device::Cpu).unwrap();
+        let real: BTreeMap<String, Vec<usize>> = bundle
+            .varmap
+            .data()
+            .lock()
+            .unwrap()
+            .iter()
+            .map(|(n, v)| (n.clone(), v.dims().to_vec()))
+            .collect();
+        let (p, v) = preset(name);
+        let ours: BTreeMap<String, Vec<usize>> = parameters(&p, &v)
+            .unwrap()
+            .0
+            .into_iter()
+            .map(|p| (p.name, p.shape))
+            .collect();
+        assert_eq!(ours, real, "{name}");
+    }
+}
+
+#[test]
+fn modelled_options_follow_the_standard_accounting() {
+    let _one = one_at_a_time();
+    let base_cfg = MemoryConfig::default();
+    let base = estimate_preset("sim-s", &base_cfg).unwrap();
+    let with = |cfg: MemoryConfig| estimate_preset("sim-s", &cfg).unwrap();
+    let (trainable, total) = (base.params.trainable, base.params.total);
+    assert_eq!(base.breakdown.moments, 8 * trainable);
+    assert_eq!(base.breakdown.weights, 4 * total);
+    assert!(base.modelled_only.is_empty());
+
+    // ZeRO-1: the moments (and, in bf16, the f32 masters) divided over the ranks; f32 weights stay whole.
+    let zero = with(MemoryConfig {
+        world_size: 4,
+        ..base_cfg.clone()
+    });
+    assert_eq!(zero.breakdown.moments, 8 * trainable / 4);
+    assert_eq!(zero.breakdown.weights, base.breakdown.weights);
+    assert_eq!(zero.breakdown.gradients, base.breakdown.gradients);
+    assert_eq!(zero.modelled_only, ["zero1_sharding"]);
+    let zero_bf16 = with(MemoryConfig {
+        world_size: 4,
+        precision: Precision::Bf16,
+        ..base_cfg.clone()
+    });
+    assert_eq!(zero_bf16.breakdown.master_weights, 4 * trainable / 4);
+    assert_eq!(zero_bf16.breakdown.weights, 2 * total);
+
+    // Checkpointing: each expert layer keeps its input, one layer's activations are live at a time.
+    let ckpt = with(MemoryConfig {
+        checkpointing: true,
+        ..base_cfg.clone()
+    });
+    let (p, v) = preset("sim-s");
+    let layers = v.text.num_hidden_layers as u64;
+    let rows = (base_cfg.batch * base_cfg.kv_repeat * 3 * p.horizon) as u64;
+    let row_bytes = 4 * rows * p.expert_width as u64;
+    let full = base.activation_parts["expert"];
+    let one_layer = (full - row_bytes) / layers; // all but the final norm
+    assert_eq!(
+        ckpt.activation_parts["expert"],
+        layers * row_bytes + one_layer + row_bytes
+    );
+    assert!(ckpt.breakdown.activations < base.breakdown.activations / 2);
+    assert_eq!(ckpt.modelled_only, ["checkpointing"]);
+
+    // LoRA: the LLM frozen, rank-r adapters A (r × in) and B (out × r) on its seven projections of every
+    // layer, counted here from the real weights' shapes.
+    let r = 8;
+    let lora = with(MemoryConfig {
+        lora_rank: Some(r),
+        ..base_cfg.clone()
+    });
+    let (params, _) = parameters(&p, &v).unwrap();
+    let projections = [
+        "q_proj",
+        "k_proj",
+        "v_proj",
+        "o_proj",
+        "gate_proj",
+        "up_proj",
+        "down_proj",
+    ];
+    let adapters: u64 = params
+        .iter()
+        .filter(|q| q.name.starts_with("model.layers.") && q.name.ends_with(".weight"))
+        .filter(|q| projections.iter().any(|j| q.name.contains(&format!(".{j}."))))
+        .map(|q| (r * (q.shape[0] + q.shape[1])) as u64)
+        .sum();
+    let llm: u64 = params
+        .iter()
+        .filter(|q| q.name.starts_with("model.") || q.name.starts_with("lm_head."))
+        .map(|q| q.elems())
+        .sum();
+    assert_eq!(lora.params.adapters, adapters);
+    assert_eq!(lora.params.trainable, total - llm + adapters);
+    assert_eq!(lora.breakdown.moments, 8 * lora.params.trainable);
+    // Everything trainable gets a gradient (the vision tower, the expert, the adapters), the LLM none.
+    assert_eq!(lora.breakdown.gradients, 4 * lora.params.trainable);
+    assert_eq!(lora.modelled_only, ["lora"]);
+}
+
+#[test]
+fn bad_configurations_name_the_flag() {
+    let _one = one_at_a_time();
+    for (cfg, flag) in [
+        (
+            MemoryConfig {
+                kv_repeat: 0,
+                ..MemoryConfig::default()
+            },
+            "--kv-repeat",
+        ),
+        (
+            MemoryConfig {
+                world_size: 0,
+                ..MemoryConfig::default()
+            },
+            "--world-size",
+        ),
+        (
+            MemoryConfig {
+                lora_rank: Some(0),
+                ..MemoryConfig::default()
+            },
+            "--lora",
+        ),
+        (
+            MemoryConfig {
+                batch: 0,
+                ..MemoryConfig::default()
+            },
+            "--batch",
+        ),
+    ] {
+        let err = estimate_preset("tiny", &cfg).unwrap_err().to_string();
+        assert!(err.contains(flag), "{err}");
+    }
+    let err = estimate_preset("huge", &MemoryConfig::default())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("huge"), "{err}");
 }

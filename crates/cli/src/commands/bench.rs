@@ -1,6 +1,9 @@
-//! `bridgevla bench prefix|chunk|train-step|serve`: random weights, this machine's threads; the last line of
-//! each is one JSON object (SPEC §8), with the CPU's model (`"cpu"`) and the CPU kernel path in use
+//! `bridgevla bench prefix|chunk|train-step|memory|serve`: random weights, this machine's threads; the last
+//! line of each is one JSON object (SPEC §8), with the CPU's model (`"cpu"`) and the CPU kernel path in use
 //! (`"kernels"`: `avx512`, `avx2` or `portable`, set with `BRIDGEVLA_CPU_KERNELS`; `cuda` on a GPU).
+//!
+//! `bench memory` runs nothing: it prints the memory model's prediction of one training step's peak bytes
+//! per rank ([`bridgevla_train::memory`]), after a table unless `--json`.
 //!
 //! `bench serve` measures our server (in this process, the random-weight preset or `--checkpoint` behind
 //! it; `--rtc`: real-time chunking requests) with one sequential client and then `--clients` concurrent
@@ -19,6 +22,7 @@ use bridgevla_model::policy::bench::bench_chunk;
 use bridgevla_model::qwen2_5_vl::bench::bench_prefix;
 use bridgevla_model::qwen2_5_vl::config::Qwen25VlConfig;
 use bridgevla_train::bench::bench_train_step;
+use bridgevla_train::memory::{MemoryConfig, MemoryEstimate, estimate_preset};
 
 use std::io::{BufRead, BufReader};
 use std::path::PathBuf;
@@ -31,7 +35,7 @@ use bridgevla_serve::bench::{CheapPolicy, LoadConfig, LoadReport, RtcLoad, bench
 use bridgevla_serve::{ModelPolicy, ServerConfig, spawn};
 use serde_json::json;
 
-use crate::args::{BenchCommand, BenchServeArgs};
+use crate::args::{BenchCommand, BenchMemoryArgs, BenchServeArgs};
 
 fn vlm_preset(name: &str) -> anyhow::Result<Qwen25VlConfig> {
     Qwen25VlConfig::preset(name)
@@ -69,6 +73,7 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
             a.iters,
             &device,
         )?)?,
+        BenchCommand::Memory(a) => bench_memory(&a)?,
     };
     if let Some(fields) = json.as_object_mut() {
         fields.insert("cpu".into(), json!(cpu_kernels::cpu_model()));
@@ -82,6 +87,55 @@ pub fn run(cmd: BenchCommand) -> anyhow::Result<ExitCode> {
         return Ok(ExitCode::FAILURE);
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The memory model's prediction for `a`, after a table unless `--json`.
+fn bench_memory(a: &BenchMemoryArgs) -> anyhow::Result<serde_json::Value> {
+    let cfg = MemoryConfig {
+        batch: a.batch,
+        kv_repeat: a.kv_repeat,
+        vl_batch: a.vl_batch,
+        precision: a.precision,
+        world_size: a.world_size,
+        checkpointing: a.checkpointing,
+        lora_rank: a.lora,
+        threads: candle_core::utils::get_num_threads(),
+        ..MemoryConfig::default()
+    };
+    let e = estimate_preset(&a.preset, &cfg).with_context(|| format!("the memory model of {}", a.preset))?;
+    if !a.json {
+        print!("{}", memory_table(&a.preset, &e));
+    }
+    Ok(serde_json::to_value(e)?)
+}
+
+/// The prediction as a readable table (GiB).
+fn memory_table(preset: &str, e: &MemoryEstimate) -> String {
+    let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
+    let b = &e.breakdown;
+    let mut rows = vec![
+        ("weights", b.weights),
+        ("master weights", b.master_weights),
+        ("moments", b.moments),
+        ("gradients", b.gradients),
+        ("activations", b.activations),
+        ("workspace", b.workspace),
+    ];
+    rows.push(("peak per rank", e.peak_bytes));
+    let mut out = format!(
+        "{preset}: {} parameters ({} trainable), prefix {} tokens, {} draws of {} suffix tokens; peak in {}\n",
+        e.params.total, e.params.trainable, e.prefix_tokens, e.draws, e.suffix_tokens, e.peak_phase
+    );
+    for (name, bytes) in rows {
+        out.push_str(&format!("  {name:<16} {:>9.2} GiB\n", gib(bytes)));
+    }
+    for (part, bytes) in &e.activation_parts {
+        out.push_str(&format!("    activations/{part:<12} {:>9.2} GiB\n", gib(*bytes)));
+    }
+    if !e.modelled_only.is_empty() {
+        out.push_str(&format!("  modelled only: {}\n", e.modelled_only.join(", ")));
+    }
+    out
 }
 
 /// One sequential run and one concurrent run against `url`.
