@@ -109,6 +109,18 @@ fn stable_flags_are_documented() {
             &["bench", "train-step", "--help"],
             &["--preset", "--batch", "--iters", "--json"],
         ),
+        (
+            &["bench", "memory", "--help"],
+            &[
+                "--preset",
+                "--batch",
+                "--precision",
+                "--world-size",
+                "--checkpointing",
+                "--lora",
+                "--json",
+            ],
+        ),
     ];
     for (args, flags) in cases {
         let text = help(args);
@@ -201,4 +213,41 @@ fn eval_with_the_experts_reports_its_layouts_as_json() {
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("results.json")).unwrap()).unwrap();
     assert_eq!(results["evaluations"][0]["layout_seed"], 0);
     assert_eq!(results["evaluations"][0]["protocol"], "paper");
+}
+
+#[test]
+fn bench_memory_prints_its_prediction_as_the_last_line() {
+    let out = bridgevla(&[
+        "bench", "memory", "--preset", "tiny", "--batch", "2", "--lora", "4",
+    ]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(text.contains("peak per rank"), "no table:\n{text}");
+    let last = text.lines().last().unwrap_or_default();
+    let v: serde_json::Value = serde_json::from_str(last).unwrap_or_else(|e| panic!("{e}: {text}"));
+    let b = &v["breakdown"];
+    let parts = [
+        "weights",
+        "master_weights",
+        "moments",
+        "gradients",
+        "activations",
+        "workspace",
+    ];
+    let sum: u64 = parts.iter().map(|k| b[k].as_u64().unwrap()).sum();
+    assert_eq!(v["peak_bytes"].as_u64(), Some(sum));
+    assert!(v["cpu"].is_string() && v["kernels"].is_string(), "{v}");
+    assert_eq!(v["modelled_only"], serde_json::json!(["lora"]));
+    let bad = bridgevla(&[
+        "bench",
+        "memory",
+        "--preset",
+        "tiny",
+        "--batch",
+        "2",
+        "--world-size",
+        "0",
+    ]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--world-size"));
 }
