@@ -16,11 +16,11 @@
 //! What the code does not implement yet is modelled with the standard accounting, and
 //! [`MemoryEstimate::modelled_only`] names it: checkpointing (per layer: each layer's input is kept, plus
 //! one layer's activations while it is recomputed), ZeRO-1 (moments and f32 master weights divided by the
-//! world size, a bf16 replica of every weight on each rank), LoRA (the LLM frozen, held in the compute
-//! precision, with rank-r adapters on its seven projections of every layer; the vision tower and the
-//! action expert train, as in openpi's freeze filter) and, for bf16 at world size 1, nothing: that is
-//! candle autocast today (f32 variables as the master weights, a bf16 copy of each product's operands,
-//! weights included, kept for backward).
+//! world size, a bf16 replica of every weight on each rank). LoRA is what the code does
+//! (`layers::lora`): the LLM frozen as f32 variables that record no gradient, rank-r adapters on its seven
+//! projections of every layer, the vision tower and the action expert trained, as in openpi's freeze
+//! filter. bf16 at world size 1 is candle autocast today: f32 variables as the master weights, a bf16 copy
+//! of each product's operands, weights (frozen ones included) among them, kept for backward.
 //!
 //! ```
 //! use bridgevla_train::memory::{MemoryConfig, estimate_preset};
@@ -33,16 +33,11 @@
 //! ```
 
 use std::collections::BTreeMap;
-use std::sync::{Arc, Mutex};
 
-use bridgevla_model::policy::{BridgePolicy, PolicyConfig, preset_config};
+use bridgevla_model::policy::{BridgePolicy, PolicyConfig, frozen_by_lora, parameter_shapes, preset_config};
 use bridgevla_model::qwen2_5_vl::config::Qwen25VlConfig;
 use bridgevla_model::qwen2_5_vl::model::NameLayout;
-use bridgevla_model::qwen2_5_vl::processor::ImageProcessor;
 use bridgevla_model::qwen2_5_vl::vision::window_layout;
-use candle_core::{DType, Device, Shape, Tensor};
-use candle_nn::var_builder::SimpleBackend;
-use candle_nn::{Init, VarBuilder};
 use serde::Serialize;
 
 use crate::error::{Result, TrainError};
@@ -73,7 +68,7 @@ pub struct MemoryConfig {
     pub world_size: usize,
     /// Per-layer activation checkpointing (modelled).
     pub checkpointing: bool,
-    /// LoRA rank on the LLM (modelled); None: full fine-tuning.
+    /// LoRA rank on the LLM (every projection targeted); None: full fine-tuning.
     pub lora_rank: Option<usize>,
     /// Views per action sample (missing ones are blank images, so always all of them).
     pub views: usize,
@@ -168,30 +163,6 @@ pub struct MemoryEstimate {
     pub config: MemoryConfig,
 }
 
-/// A variable builder backend that records each variable's name and shape and hands out a broadcast
-/// scalar: the real model's layers are built, and no weight is allocated.
-struct ShapeBackend {
-    shapes: Arc<Mutex<BTreeMap<String, Vec<usize>>>>,
-}
-
-impl SimpleBackend for ShapeBackend {
-    fn get(&self, s: Shape, name: &str, _: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
-        self.shapes
-            .lock()
-            .map_err(|_| candle_core::Error::Msg("shape record poisoned".into()))?
-            .insert(name.to_string(), s.dims().to_vec());
-        Tensor::zeros((), dtype, dev)?.broadcast_as(s)
-    }
-
-    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
-        candle_core::bail!("variable {name} needs a shape")
-    }
-
-    fn contains_tensor(&self, _: &str) -> bool {
-        false
-    }
-}
-
 /// One variable of the policy.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Param {
@@ -206,37 +177,17 @@ impl Param {
 
     /// The LLM's own weights (what LoRA freezes).
     fn is_llm(&self) -> bool {
-        self.name
-            .starts_with(&format!("{}.", NameLayout::Flat.text_prefix()))
-            || self.name.starts_with("lm_head.")
+        frozen_by_lora(&self.name)
     }
 }
 
-/// The policy built on a [`ShapeBackend`]: its variables (sorted by name) and the policy itself (for its
-/// tokenizer, image processor and configs).
+/// The policy's variables (sorted by name) and the policy itself (for its tokenizer, image processor and
+/// configs), built on a backend that allocates nothing ([`parameter_shapes`]).
 pub fn parameters(cfg: &PolicyConfig, vlm: &Qwen25VlConfig) -> Result<(Vec<Param>, BridgePolicy)> {
-    let shapes = Arc::new(Mutex::new(BTreeMap::new()));
-    let backend = ShapeBackend {
-        shapes: shapes.clone(),
-    };
-    let vb = VarBuilder::from_backend(Box::new(backend), DType::F32, Device::Cpu);
-    let chat = bridgevla_model::policy::tokenizer::small_chat_tokenizer(vlm)?;
-    let policy = BridgePolicy::new(
-        vb,
-        vlm,
-        NameLayout::Flat,
-        cfg.clone(),
-        chat,
-        ImageProcessor::default(),
-    )?;
+    let (shapes, policy) = parameter_shapes(cfg, vlm, None)?;
     let params = shapes
-        .lock()
-        .map_err(|_| TrainError::Config("shape record poisoned".into()))?
-        .iter()
-        .map(|(name, shape)| Param {
-            name: name.clone(),
-            shape: shape.clone(),
-        })
+        .into_iter()
+        .map(|(name, shape)| Param { name, shape })
         .collect();
     Ok((params, policy))
 }
@@ -332,8 +283,8 @@ impl Tally {
     ) {
         self.linear(part, rows, inp, out, bias);
         if let Some(r) = lora {
-            // The frozen base is held in the compute precision: no copy of it.
-            self.weight_reads -= (inp * out) as u64;
+            // The frozen base is an f32 variable like any other weight (handed out detached), so under
+            // autocast its product reads a bf16 copy of it too.
             self.linear(part, rows, inp, r, false);
             self.keep(part, rows * r);
             self.linear(part, rows, r, out, false);
@@ -778,8 +729,9 @@ pub fn estimate(policy: &PolicyConfig, vlm: &Qwen25VlConfig, cfg: &MemoryConfig)
         b.weights = 2 * (total - frozen_elems + adapters) + compute_bytes * frozen_elems;
         b.master_weights = 4 * trainable / n;
     } else if bf16 {
-        // Autocast: the f32 variables are the masters; each product reads a bf16 copy of its weight.
-        b.weights = 2 * t.weight_reads + compute_bytes * frozen_elems;
+        // Autocast: the f32 variables are the masters; each product reads a bf16 copy of its weight. A
+        // frozen LoRA base stays an f32 variable beside its copy.
+        b.weights = 2 * t.weight_reads + 4 * frozen_elems;
         b.master_weights = 4 * trainable;
     } else {
         b.weights = 4 * (total + adapters);
@@ -830,9 +782,6 @@ pub fn estimate(policy: &PolicyConfig, vlm: &Qwen25VlConfig, cfg: &MemoryConfig)
     }
     if sharded {
         modelled_only.push("zero1_sharding".to_string());
-    }
-    if lora.is_some() {
-        modelled_only.push("lora".to_string());
     }
     Ok(MemoryEstimate {
         peak_bytes: b.total(),

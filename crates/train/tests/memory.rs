@@ -1,7 +1,7 @@
 //! The memory model against the heap: a counting global allocator measures the peak bytes of one real
 //! training step on the CPU (`micro_step`'s forward and backward, then AdamW with clipping, as
 //! `Trainer::train_step` runs them), after a warm-up step, for `tiny`, `sim-s` and a mid-size policy with
-//! `bridge-4b`'s shapes cut to two layers; the prediction of `memory::estimate` must be within ±15 %
+//! `bridge-4b`'s shapes cut to two layers, and LoRA runs (`tiny` in f32, `sim-s` in bf16); the prediction of `memory::estimate` must be within ±15 %
 //! (SPEC §10). `--nocapture` prints the predicted and measured figures.
 //!
 //! Every case holds one lock for its whole run: the allocator counts the whole process, so two cases at
@@ -14,7 +14,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use bridgevla_actions::ComponentSet;
 use bridgevla_actions::rng::CounterRng;
-use bridgevla_model::layers::autocast;
+use bridgevla_model::layers::{LoraConfig, LoraTarget, autocast};
 use bridgevla_model::policy::tokenizer::small_chat_tokenizer;
 use bridgevla_model::policy::{BridgePolicy, PolicyBundle, PolicyConfig};
 use bridgevla_model::qwen2_5_vl::config::Qwen25VlConfig;
@@ -26,7 +26,7 @@ use bridgevla_train::objective::{DrawSettings, VlItem};
 use bridgevla_train::optim::{AdamW, AdamWConfig};
 use bridgevla_train::recipe::Precision;
 use bridgevla_train::targets::Binding;
-use bridgevla_train::trainer::micro_step;
+use bridgevla_train::trainer::{micro_step, params_of};
 use candle_core::{DType, Device, Var};
 use candle_nn::{VarBuilder, VarMap};
 
@@ -82,7 +82,8 @@ static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// What one case measured.
 struct Measured {
-    /// Live bytes when the measured step starts (weights, moments, buffers kept from the warm-up).
+    /// Live bytes when the measured step starts (weights, moments, buffers kept from the warm-up), counted
+    /// from what the process held before the case began.
     before: usize,
     peak: usize,
 }
@@ -105,27 +106,48 @@ fn vl_items(n: usize, image_size: usize, cfg: &MemoryConfig) -> Vec<VlItem> {
         .collect()
 }
 
-/// Two training steps of a fresh policy; the peak of the second.
+/// Two training steps of a fresh policy; the peak of the second. With `cfg.lora_rank` the policy is built
+/// as a LoRA run builds it ([`PolicyBundle::init_lora`], every projection adapted) and trains what the
+/// trainer trains ([`params_of`]); a preset's own VLM config is then used.
 fn measure(policy_cfg: &PolicyConfig, vlm: &Qwen25VlConfig, cfg: &MemoryConfig) -> Measured {
-    let varmap = VarMap::new();
-    let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
-    let chat = small_chat_tokenizer(vlm).unwrap();
-    let policy = BridgePolicy::new(
-        vb,
-        vlm,
-        NameLayout::Flat,
-        policy_cfg.clone(),
-        chat,
-        ImageProcessor::default(),
-    )
-    .unwrap();
-    let params: Vec<(String, Var)> = varmap
-        .data()
-        .lock()
-        .unwrap()
-        .iter()
-        .map(|(n, v)| (n.clone(), v.clone()))
-        .collect();
+    // What the process holds before this case builds anything (buffers a thread pool kept from an earlier,
+    // larger case among them) is not this step's: both figures are counted from here.
+    let background = LIVE.load(Ordering::Relaxed);
+    let (policy, params): (BridgePolicy, Vec<(String, Var)>) = match cfg.lora_rank {
+        Some(rank) => {
+            let lora = LoraConfig {
+                rank,
+                alpha: rank as f64,
+                targets: LoraTarget::ALL.to_vec(),
+            };
+            let bundle =
+                PolicyBundle::init_lora(policy_cfg.clone(), None, Some(lora), 0, &Device::Cpu).unwrap();
+            let params = params_of(&bundle).unwrap();
+            (bundle.policy, params)
+        }
+        None => {
+            let varmap = VarMap::new();
+            let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+            let chat = small_chat_tokenizer(vlm).unwrap();
+            let policy = BridgePolicy::new(
+                vb,
+                vlm,
+                NameLayout::Flat,
+                policy_cfg.clone(),
+                chat,
+                ImageProcessor::default(),
+            )
+            .unwrap();
+            let params = varmap
+                .data()
+                .lock()
+                .unwrap()
+                .iter()
+                .map(|(n, v)| (n.clone(), v.clone()))
+                .collect();
+            (policy, params)
+        }
+    };
     let mut opt = AdamW::new(params, AdamWConfig::default()).unwrap();
     let samples = synthetic_samples(cfg.batch, policy_cfg.horizon, policy_cfg.image_size, 0);
     let vl = vl_items(cfg.vl_batch, policy_cfg.image_size, cfg);
@@ -157,8 +179,8 @@ fn measure(policy_cfg: &PolicyConfig, vlm: &Qwen25VlConfig, cfg: &MemoryConfig) 
     PEAK.store(before, Ordering::Relaxed);
     step(1);
     Measured {
-        before,
-        peak: PEAK.load(Ordering::Relaxed),
+        before: before.saturating_sub(background),
+        peak: PEAK.load(Ordering::Relaxed).saturating_sub(background),
     }
 }
 
@@ -252,6 +274,30 @@ fn tiny_bf16_step_peak_is_predicted() {
         ..MemoryConfig::default()
     };
     check("tiny bf16 b4 r4", &p, &v, cfg);
+}
+
+#[test]
+fn tiny_lora_step_peak_is_predicted() {
+    // The LLM frozen (no gradients, no moments), adapters on its seven projections.
+    let (p, v) = preset("tiny");
+    let cfg = MemoryConfig {
+        lora_rank: Some(4),
+        ..MemoryConfig::default()
+    };
+    check("tiny lora4 b8 r4", &p, &v, cfg);
+}
+
+#[test]
+fn sim_s_lora_bf16_step_peak_is_predicted() {
+    // Under autocast a frozen base is an f32 variable beside the bf16 copy its product reads.
+    let (p, v) = preset("sim-s");
+    let cfg = MemoryConfig {
+        lora_rank: Some(8),
+        precision: Precision::Bf16,
+        batch: 2,
+        ..MemoryConfig::default()
+    };
+    check("sim-s lora8 bf16 b2 r4", &p, &v, cfg);
 }
 
 /// A policy between `sim-s` and `bridge-4b`: bridge-4b's geometry (224 px views, 128-wide heads, GQA 4:1,
@@ -415,7 +461,8 @@ fn modelled_options_follow_the_standard_accounting() {
     assert_eq!(lora.breakdown.moments, 8 * lora.params.trainable);
     // Everything trainable gets a gradient (the vision tower, the expert, the adapters), the LLM none.
     assert_eq!(lora.breakdown.gradients, 4 * lora.params.trainable);
-    assert_eq!(lora.modelled_only, ["lora"]);
+    // LoRA is what the code runs (`tiny_lora_step_peak_is_predicted` measures it), not modelled only.
+    assert!(lora.modelled_only.is_empty(), "{:?}", lora.modelled_only);
 }
 
 #[test]

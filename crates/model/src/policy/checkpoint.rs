@@ -15,7 +15,7 @@
 //! it. [`inference_policy`] merges the adapters into the base weights as it loads, so serving a LoRA policy
 //! costs nothing extra.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use bridgevla_actions::rng::CounterRng;
@@ -85,19 +85,40 @@ pub struct ParameterCount {
     pub trainable: usize,
 }
 
-/// [`ParameterCount`] of a preset with `lora`'s adapters (None: no LoRA), from the shapes alone: every
-/// weight is a broadcast view of one zero, so `bridge-4b` is counted without its 16 GB.
+/// [`ParameterCount`] of a preset with `lora`'s adapters (None: no LoRA), from the shapes alone
+/// ([`parameter_shapes`]).
 pub fn parameter_count(preset: &str, lora: Option<&LoraConfig>) -> Result<ParameterCount> {
     let cfg = preset_config(preset)?;
     let vlm = Qwen25VlConfig::preset(preset).unwrap_or_else(Qwen25VlConfig::tiny);
-    let chat = small_chat_tokenizer(&vlm)?;
-    let shapes = ShapeCounter::default();
+    let (shapes, _) = parameter_shapes(&cfg, &vlm, lora)?;
+    let count = |s: &Vec<usize>| s.iter().product::<usize>();
+    let trains = |name: &str| lora.is_none() || !frozen_by_lora(name);
+    Ok(ParameterCount {
+        total: shapes.values().map(count).sum(),
+        trainable: shapes
+            .iter()
+            .filter(|(n, _)| trains(n))
+            .map(|(_, s)| count(s))
+            .sum(),
+    })
+}
+
+/// Every variable of a policy with `lora`'s adapters (None: no LoRA), by name, with its shape, and the
+/// policy itself: the real layers are built on a backend that hands out a broadcast zero of each shape, so
+/// `bridge-4b` is walked without its 16 GB.
+pub fn parameter_shapes(
+    cfg: &PolicyConfig,
+    vlm: &Qwen25VlConfig,
+    lora: Option<&LoraConfig>,
+) -> Result<(BTreeMap<String, Vec<usize>>, BridgePolicy)> {
+    let chat = small_chat_tokenizer(vlm)?;
+    let shapes = ShapeRecorder::default();
     let vb = VarBuilder::from_backend(Box::new(shapes.clone()), DType::F32, Device::Cpu);
     let mut policy = BridgePolicy::new(
         vb.clone(),
-        &vlm,
+        vlm,
         NameLayout::Flat,
-        cfg,
+        cfg.clone(),
         chat,
         ImageProcessor::default(),
     )?;
@@ -110,24 +131,21 @@ pub fn parameter_count(preset: &str, lora: Option<&LoraConfig>) -> Result<Parame
     let seen = shapes
         .0
         .lock()
-        .map_err(|_| candle_core::Error::Msg("shape counter lock poisoned".into()))?;
-    let trains = |name: &str| lora.is_none() || !frozen_by_lora(name);
-    Ok(ParameterCount {
-        total: seen.values().sum(),
-        trainable: seen.iter().filter(|(n, _)| trains(n)).map(|(_, c)| c).sum(),
-    })
+        .map_err(|_| candle_core::Error::Msg("shape recorder lock poisoned".into()))?
+        .clone();
+    Ok((seen, policy))
 }
 
-/// A backend that records each variable's element count and hands out a broadcast zero of its shape.
+/// A backend that records each variable's shape and hands out a broadcast zero of it.
 #[derive(Clone, Default)]
-struct ShapeCounter(std::sync::Arc<std::sync::Mutex<HashMap<String, usize>>>);
+struct ShapeRecorder(std::sync::Arc<std::sync::Mutex<BTreeMap<String, Vec<usize>>>>);
 
-impl SimpleBackend for ShapeCounter {
+impl SimpleBackend for ShapeRecorder {
     fn get(&self, s: Shape, name: &str, _: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
         self.0
             .lock()
-            .map_err(|_| candle_core::Error::Msg("shape counter lock poisoned".into()))?
-            .insert(name.to_string(), s.elem_count());
+            .map_err(|_| candle_core::Error::Msg("shape recorder lock poisoned".into()))?
+            .insert(name.to_string(), s.dims().to_vec());
         Tensor::zeros((), dtype, dev)?.broadcast_as(s)
     }
 
@@ -175,7 +193,7 @@ pub fn read_lora(dir: &Path) -> Result<Option<LoraConfig>> {
 
 /// With LoRA on, whether a variable is one of the LLM's own (frozen) weights rather than an adapter, the
 /// vision tower or the action expert (see the module doc).
-fn frozen_by_lora(name: &str) -> bool {
+pub fn frozen_by_lora(name: &str) -> bool {
     let llm = [NameLayout::Flat.text_prefix(), "lm_head"]
         .iter()
         .any(|p| name.strip_prefix(p).is_some_and(|rest| rest.starts_with('.')));

@@ -13,7 +13,8 @@ pub mod suffix;
 pub mod tokenizer;
 
 pub use checkpoint::{
-    ParameterCount, PolicyBundle, inference_policy, parameter_count, preset_config, random_inference_policy,
+    ParameterCount, PolicyBundle, frozen_by_lora, inference_policy, parameter_count, parameter_shapes,
+    preset_config, random_inference_policy,
 };
 pub use expert::{ActionExpert, ExpertDims, ExpertLayer};
 pub use flow::{FlowLoss, PrefixContext, SuffixModel};
