@@ -1,8 +1,11 @@
 //! Data-parallel training across processes: a TCP rendezvous configured by the usual `RANK`, `WORLD_SIZE`,
-//! `MASTER_ADDR`, `MASTER_PORT` variables, and an all-reduce (sum) of gradient buffers over it.
+//! `MASTER_ADDR`, `MASTER_PORT` variables, an all-reduce (sum) of gradient buffers over it, and the gathers
+//! that sharded optimizer state needs (each rank's updated weights to every rank, each rank's moments to
+//! rank 0 for the checkpoint).
 //!
 //! On CPU the reduction itself runs over TCP: rank 0 receives every rank's buffer, adds them in rank order and
-//! sends the sum back, so every rank gets bit-identical gradients whatever the arrival order. With NCCL on
+//! sends the sum back, so every rank gets bit-identical gradients whatever the arrival order. A gather works
+//! the same way, rank 0 putting the buffers end to end in rank order. With NCCL on
 //! GPUs (feature `nccl`, see [`crate::nccl`]) the same rendezvous carries NCCL's unique id and the reduction
 //! runs device to device.
 //!
@@ -64,16 +67,24 @@ pub enum DistError {
         rank: usize,
         source: io::Error,
     },
-    #[error("all-reduce: rank {rank} failed (rank 0 gave up on it)")]
-    PeerFailed { rank: usize },
+    #[error("{op}: rank {rank} failed (rank 0 gave up on it)")]
+    PeerFailed { op: &'static str, rank: usize },
     #[error("all-reduce: {0}")]
     Io(#[from] io::Error),
     #[error("all-reduce: {0}")]
     Candle(#[from] candle_core::Error),
     #[error("NCCL: {0}")]
     Nccl(String),
-    #[error("all-reduce: rank {rank} sent {got} values, expected {expected}")]
+    #[error("{op}: rank {rank} holds {got} values, but the shares over {} ranks are {shares:?}", shares.len())]
+    Share {
+        op: &'static str,
+        rank: usize,
+        got: usize,
+        shares: Vec<usize>,
+    },
+    #[error("{op}: rank {rank} sent {got} values, expected {expected}")]
     Length {
+        op: &'static str,
         rank: usize,
         expected: usize,
         got: usize,
@@ -103,7 +114,7 @@ impl DistError {
             DistError::PeerTimeout { rank, .. }
             | DistError::PeerGone { rank, .. }
             | DistError::PeerIo { rank, .. }
-            | DistError::PeerFailed { rank }
+            | DistError::PeerFailed { rank, .. }
             | DistError::Length { rank, .. } => Some(*rank),
             _ => None,
         }
@@ -213,9 +224,10 @@ pub struct Collective {
     nccl: Option<crate::nccl::NcclComm>,
 }
 
-/// What rank 0 sends back: the sum, or word that the reduction failed on a rank.
+/// What a rank receives: values (a rank's share, or rank 0's result), or word from rank 0 that the
+/// operation failed on a rank.
 enum Reply {
-    Sum(Vec<f32>),
+    Values(Vec<f32>),
     Abort(usize),
 }
 
@@ -234,15 +246,16 @@ fn read_u64(s: &mut TcpStream) -> io::Result<u64> {
     Ok(u64::from_le_bytes(b))
 }
 
-/// A frame of `expected` values from `rank` (or rank 0's abort word); any other length is an error before
-/// anything is allocated.
+/// A frame of `expected` values from `rank` (or rank 0's abort word) in operation `op`; any other length is
+/// an error before anything is allocated.
 fn read_frame(
     s: &mut TcpStream,
+    op: &'static str,
     rank: usize,
     expected: usize,
     timeout: Duration,
 ) -> Result<Reply, DistError> {
-    let io_err = |e| DistError::peer("all-reduce", rank, timeout, e);
+    let io_err = |e| DistError::peer(op, rank, timeout, e);
     let n = read_u64(s).map_err(io_err)?;
     if n == ABORT {
         let culprit = read_u64(s).map_err(io_err)?;
@@ -250,6 +263,7 @@ fn read_frame(
     }
     if n != expected as u64 {
         return Err(DistError::Length {
+            op,
             rank,
             expected,
             got: n as usize,
@@ -257,7 +271,7 @@ fn read_frame(
     }
     let mut bytes = vec![0u8; expected * 4];
     s.read_exact(&mut bytes).map_err(io_err)?;
-    Ok(Reply::Sum(
+    Ok(Reply::Values(
         bytes
             .chunks_exact(4)
             .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
@@ -400,58 +414,134 @@ impl Collective {
     /// Replaces `values` by the sum over all ranks, bit-identical on every rank. A rank that closes its
     /// connection or stays silent past the timeout fails the call on every rank with an error naming it.
     pub fn all_reduce_sum(&mut self, values: &mut [f32]) -> Result<(), DistError> {
+        const OP: &str = "all-reduce";
         if self.world_size == 1 {
             return Ok(());
         }
-        let timeout = self.timeout;
         if self.rank == 0 {
-            match self.reduce_at_root(values) {
-                Ok(()) => Ok(()),
-                Err(e) => {
-                    // Tell the others whom it failed on (best effort: some may be gone too).
-                    if let Some(culprit) = e.rank() {
-                        let mut frame = ABORT.to_le_bytes().to_vec();
-                        frame.extend_from_slice(&(culprit as u64).to_le_bytes());
-                        for (i, peer) in self.peers.iter_mut().enumerate() {
-                            if i + 1 != culprit {
-                                let _ = peer.write_all(&frame);
-                            }
-                        }
-                    }
-                    Err(e)
+            self.at_root(|c| {
+                // Add in rank order (0, 1, 2, ...) so the result does not depend on who arrived first.
+                let mut sum: Vec<f64> = values.iter().map(|&v| v as f64).collect();
+                for r in 1..c.world_size {
+                    let got = c.receive(OP, r, values.len())?;
+                    sum.iter_mut().zip(&got).for_each(|(s, g)| *s += *g as f64);
                 }
-            }
+                values.iter_mut().zip(&sum).for_each(|(v, s)| *v = *s as f32);
+                c.send_to_all(OP, values)
+            })
         } else {
-            let peer = &mut self.peers[0];
-            write_f32s(peer, values).map_err(|e| DistError::peer("all-reduce", 0, timeout, e))?;
-            match read_frame(peer, 0, values.len(), timeout)? {
-                Reply::Sum(got) => values.copy_from_slice(&got),
-                Reply::Abort(rank) => return Err(DistError::PeerFailed { rank }),
-            }
+            self.send_to_root(OP, values)?;
+            let got = self.receive(OP, 0, values.len())?;
+            values.copy_from_slice(&got);
             Ok(())
         }
     }
 
-    /// Rank 0's part: receive every rank's buffer, add in rank order, send the sum back.
-    fn reduce_at_root(&mut self, values: &mut [f32]) -> Result<(), DistError> {
-        let timeout = self.timeout;
-        // Add in rank order (0, 1, 2, ...) so the result does not depend on who arrived first.
-        let mut sum: Vec<f64> = values.iter().map(|&v| v as f64).collect();
-        for (i, peer) in self.peers.iter_mut().enumerate() {
-            match read_frame(peer, i + 1, values.len(), timeout)? {
-                Reply::Sum(got) => sum.iter_mut().zip(&got).for_each(|(s, g)| *s += *g as f64),
-                Reply::Abort(_) => {
-                    return Err(DistError::PeerIo {
-                        op: "all-reduce",
-                        rank: i + 1,
-                        source: io::Error::other("sent rank 0's abort word: not a bridgevla rank"),
-                    });
+    /// Rank 0 gets every rank's `values` end to end in rank order (`lens[r]`: rank r's length, which every
+    /// rank knows); the other ranks get None. Errors as [`Collective::all_reduce_sum`].
+    pub fn gather(&mut self, values: &[f32], lens: &[usize]) -> Result<Option<Vec<f32>>, DistError> {
+        self.check_lens("gather", values, lens)?;
+        if self.world_size == 1 {
+            return Ok(Some(values.to_vec()));
+        }
+        if self.rank == 0 {
+            self.at_root(|c| c.gather_at_root("gather", values, lens)).map(Some)
+        } else {
+            self.send_to_root("gather", values)?;
+            Ok(None)
+        }
+    }
+
+    /// Every rank gets every rank's `values` end to end in rank order, bit for bit (`lens` as in
+    /// [`Collective::gather`]).
+    pub fn all_gather(&mut self, values: &[f32], lens: &[usize]) -> Result<Vec<f32>, DistError> {
+        const OP: &str = "all-gather";
+        self.check_lens(OP, values, lens)?;
+        if self.world_size == 1 {
+            return Ok(values.to_vec());
+        }
+        if self.rank == 0 {
+            self.at_root(|c| {
+                let all = c.gather_at_root(OP, values, lens)?;
+                c.send_to_all(OP, &all)?;
+                Ok(all)
+            })
+        } else {
+            self.send_to_root(OP, values)?;
+            self.receive(OP, 0, lens.iter().sum())
+        }
+    }
+
+    fn check_lens(&self, op: &'static str, values: &[f32], lens: &[usize]) -> Result<(), DistError> {
+        if lens.len() != self.world_size || lens[self.rank] != values.len() {
+            return Err(DistError::Share {
+                op,
+                rank: self.rank,
+                got: values.len(),
+                shares: lens.to_vec(),
+            });
+        }
+        Ok(())
+    }
+
+    /// Rank 0's part of a gather: its own values, then every other rank's, in rank order.
+    fn gather_at_root(&mut self, op: &'static str, values: &[f32], lens: &[usize]) -> Result<Vec<f32>, DistError> {
+        let mut all = Vec::with_capacity(lens.iter().sum());
+        all.extend_from_slice(values);
+        for (r, &n) in lens.iter().enumerate().skip(1) {
+            all.extend(self.receive(op, r, n)?);
+        }
+        Ok(all)
+    }
+
+    /// Runs rank 0's part of an operation; when it fails on a rank, tells the others whom it failed on
+    /// (best effort: some may be gone too), so that each of them names that rank.
+    fn at_root<T>(&mut self, part: impl FnOnce(&mut Self) -> Result<T, DistError>) -> Result<T, DistError> {
+        let result = part(self);
+        if let Err(e) = &result
+            && let Some(culprit) = e.rank()
+        {
+            let mut frame = ABORT.to_le_bytes().to_vec();
+            frame.extend_from_slice(&(culprit as u64).to_le_bytes());
+            for (i, peer) in self.peers.iter_mut().enumerate() {
+                if i + 1 != culprit {
+                    let _ = peer.write_all(&frame);
                 }
             }
         }
-        values.iter_mut().zip(&sum).for_each(|(v, s)| *v = *s as f32);
+        result
+    }
+
+    /// The connection to `rank` (on rank 0: to rank ≥ 1; elsewhere: to rank 0, the only one).
+    fn peer(&mut self, rank: usize) -> &mut TcpStream {
+        let i = if self.rank == 0 { rank - 1 } else { 0 };
+        &mut self.peers[i]
+    }
+
+    /// `n` values from `rank` (rank 0's abort word fails with the rank it names).
+    fn receive(&mut self, op: &'static str, rank: usize, n: usize) -> Result<Vec<f32>, DistError> {
+        let timeout = self.timeout;
+        let from_root = self.rank != 0;
+        match read_frame(self.peer(rank), op, rank, n, timeout)? {
+            Reply::Values(v) => Ok(v),
+            Reply::Abort(culprit) if from_root => Err(DistError::PeerFailed { op, rank: culprit }),
+            Reply::Abort(_) => Err(DistError::PeerIo {
+                op,
+                rank,
+                source: io::Error::other("sent rank 0's abort word: not a bridgevla rank"),
+            }),
+        }
+    }
+
+    fn send_to_root(&mut self, op: &'static str, values: &[f32]) -> Result<(), DistError> {
+        let timeout = self.timeout;
+        write_f32s(self.peer(0), values).map_err(|e| DistError::peer(op, 0, timeout, e))
+    }
+
+    fn send_to_all(&mut self, op: &'static str, values: &[f32]) -> Result<(), DistError> {
+        let timeout = self.timeout;
         for (i, peer) in self.peers.iter_mut().enumerate() {
-            write_f32s(peer, values).map_err(|e| DistError::peer("all-reduce", i + 1, timeout, e))?;
+            write_f32s(peer, values).map_err(|e| DistError::peer(op, i + 1, timeout, e))?;
         }
         Ok(())
     }

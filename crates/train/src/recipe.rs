@@ -82,6 +82,11 @@ pub struct OptimRecipe {
     pub eps: f64,
     #[serde(default = "d_decay")]
     pub weight_decay: f64,
+    /// ZeRO-1: each data-parallel rank keeps AdamW's moments for its own share of the parameters only
+    /// (8 bytes per parameter over the ranks instead of on each), and the updated weights are exchanged
+    /// after every step. The checkpoint is the same as without it.
+    #[serde(default)]
+    pub shard_state: bool,
 }
 
 fn d_beta1() -> f64 {
@@ -134,6 +139,7 @@ impl Default for OptimRecipe {
             beta2: d_beta2(),
             eps: d_eps(),
             weight_decay: d_decay(),
+            shard_state: false,
         }
     }
 }

@@ -26,7 +26,7 @@ use crate::distributed::{Collective, WorldConfig};
 use crate::error::{Result, TrainError};
 use crate::metrics::MetricsLog;
 use crate::objective::{DrawSettings, LossParts, VlItem, action_loss, vl_loss};
-use crate::optim::{AdamW, Ema, Grads};
+use crate::optim::{AdamW, AdamWOptions, Ema, Grads, Shard};
 use crate::plots::{plot_series, series_from_metrics};
 use crate::recipe::{Split, TrainRecipe};
 use crate::schedule::WarmupCosine;
@@ -287,7 +287,7 @@ impl Trainer {
         Self::check_policy(&recipe, &bundle.policy)?;
 
         let params = params_of(&bundle)?;
-        let mut opt = AdamW::new(params, recipe.optim.adamw())?;
+        let mut opt = AdamW::with_options(params, recipe.optim.adamw(), Self::optimizer_options(&recipe, world)?)?;
         let mut ema = match recipe.optim.ema {
             Some(decay) => Some(Ema::new(opt.params(), decay)?),
             None => None,
@@ -366,6 +366,30 @@ impl Trainer {
             loader: None,
             vl: None,
             resume_notes,
+        })
+    }
+
+    /// ZeRO-1 when the recipe asks for it and there is more than one rank: this rank's share of the state.
+    fn optimizer_options(recipe: &TrainRecipe, world: &WorldConfig) -> Result<AdamWOptions> {
+        if !recipe.optim.shard_state {
+            return Ok(AdamWOptions::default());
+        }
+        // The weight exchange runs over the TCP collective, through rank 0: fine on CPUs, a bottleneck
+        // beside NCCL's device-to-device reductions, so it is refused there rather than made slow.
+        #[cfg(feature = "nccl")]
+        if world.world_size > 1 && bridgevla_model::device_for(world.local_rank)?.is_cuda() {
+            return Err(TrainError::Config(
+                "optim.shard_state is not supported with NCCL yet (its weight all-gather would go through \
+                 rank 0 over TCP); train without it on GPUs"
+                    .into(),
+            ));
+        }
+        Ok(AdamWOptions {
+            shard: Shard {
+                rank: world.rank,
+                world_size: world.world_size,
+            },
+            ..AdamWOptions::default()
         })
     }
 
@@ -589,6 +613,10 @@ impl Trainer {
         } else {
             (f64::NAN, false)
         };
+        // Every rank saw the same reduced loss and gradients, so all of them applied the step or none did.
+        if applied && self.opt.shard().world_size > 1 {
+            self.share_updated_weights()?;
+        }
         if applied {
             if let Some(ema) = self.ema.as_mut() {
                 ema.update(self.opt.params())?;
@@ -665,11 +693,51 @@ impl Trainer {
         Ok((Grads(out), parts, loss))
     }
 
-    /// Writes a checkpoint of the current step (rank 0 only; other ranks return None).
-    pub fn save_checkpoint(&self) -> Result<Option<PathBuf>> {
-        if self.collective.rank() != 0 {
-            return Ok(None);
+    /// ZeRO-1: each rank updated only the weights it owns; after this every rank holds all of them, bit for
+    /// bit (an all-gather of the owned weights in parameter order).
+    fn share_updated_weights(&mut self) -> Result<()> {
+        let ranges = self.opt.shard_ranges();
+        let params = self.opt.params();
+        let mut own = Vec::new();
+        for (_, var) in &params[self.opt.owned()] {
+            own.extend(var.as_tensor().flatten_all()?.to_vec1::<f32>()?);
         }
+        let lens: Vec<usize> = ranges
+            .iter()
+            .map(|r| params[r.clone()].iter().map(|(_, v)| v.elem_count()).sum())
+            .collect();
+        let all = self.collective.all_gather(&own, &lens)?;
+        let mut offset = 0;
+        for (i, (_, var)) in params.iter().enumerate() {
+            let n = var.elem_count();
+            if !self.opt.owned().contains(&i) {
+                var.set(&Tensor::from_slice(&all[offset..offset + n], var.dims(), var.device())?)?;
+            }
+            offset += n;
+        }
+        Ok(())
+    }
+
+    /// The optimizer state of every parameter for rank 0's checkpoint: its own, or with ZeRO-1 every rank's
+    /// share gathered to rank 0 (so that the file is the one an unsharded run writes, and resumes at any
+    /// world size). None on the other ranks, after they sent their share.
+    fn full_optimizer_state(&mut self) -> Result<Option<HashMap<String, Tensor>>> {
+        if self.opt.shard().world_size == 1 {
+            return Ok((self.collective.rank() == 0).then(|| self.opt.state_tensors()).transpose()?);
+        }
+        let mine = self.opt.flat_state()?;
+        match self.collective.gather(&mine, &self.opt.flat_state_lens())? {
+            Some(all) => Ok(Some(self.opt.state_from_flat(&all)?)),
+            None => Ok(None),
+        }
+    }
+
+    /// Writes a checkpoint of the current step (rank 0 writes; other ranks return None, with ZeRO-1 once
+    /// they sent rank 0 their share of the optimizer state).
+    pub fn save_checkpoint(&mut self) -> Result<Option<PathBuf>> {
+        let Some(opt_state) = self.full_optimizer_state()? else {
+            return Ok(None);
+        };
         let state = TrainerState {
             step: self.step,
             optimizer_steps: self.opt.steps(),
@@ -704,7 +772,7 @@ impl Trainer {
                     )
                     .map_err(|e| other(&e))?;
                 }
-                candle_core::safetensors::save(&self.opt.state_tensors(), dir.join(OPTIMIZER_FILE))
+                candle_core::safetensors::save(&opt_state, dir.join(OPTIMIZER_FILE))
                     .map_err(|e| other(&e))?;
                 let text = serde_json::to_string_pretty(&state).map_err(|e| other(&e))?;
                 std::fs::write(dir.join(STATE_FILE), text)

@@ -209,7 +209,7 @@ fn a_rank_that_exits_mid_all_reduce_is_named_by_every_other_rank() {
     assert!(e0.to_string().contains("rank 2 closed the connection"), "{e0}");
     // Rank 1 waits on rank 0, which tells it whom the reduction failed on.
     let e1 = results[1].as_ref().unwrap();
-    assert!(matches!(e1, DistError::PeerFailed { rank: 2 }), "{e1}");
+    assert!(matches!(e1, DistError::PeerFailed { rank: 2, .. }), "{e1}");
 }
 
 #[test]
