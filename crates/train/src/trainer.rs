@@ -502,6 +502,11 @@ impl Trainer {
         self.opt.params()
     }
 
+    /// The optimizer (with ZeRO-1, this rank's share of its state).
+    pub fn optimizer(&self) -> &AdamW {
+        &self.opt
+    }
+
     fn start_data(&mut self) -> Result<()> {
         if self.loader.is_some() {
             return Ok(());

@@ -46,11 +46,29 @@ fn sharded_worker() {
     };
     let job: Job = serde_json::from_str(&std::env::var(JOB).unwrap()).unwrap();
     let world = WorldConfig::from_env().unwrap();
-    let summary = Trainer::new(recipe(&job.overrides), &world, job.resume)
-        .unwrap()
-        .run(&ProgressBar::hidden())
-        .unwrap();
-    std::fs::write(out, summary.steps.to_string()).unwrap();
+    let mut trainer = Trainer::new(recipe(&job.overrides), &world, job.resume).unwrap();
+    let steps = trainer.run(&ProgressBar::hidden()).unwrap().steps;
+    let opt = trainer.optimizer();
+    let owned = opt.owned();
+    let done = Done {
+        steps,
+        owned: (owned.start, owned.end),
+        params: opt.params().len(),
+        state_values: opt.flat_state().unwrap().len(),
+    };
+    std::fs::write(out, serde_json::to_string(&done).unwrap()).unwrap();
+}
+
+/// What a rank reports when it is done.
+#[derive(Debug, PartialEq, Serialize, Deserialize)]
+struct Done {
+    /// Steps this invocation ran.
+    steps: u64,
+    /// The parameters (indices in sorted order) whose moments it kept.
+    owned: (usize, usize),
+    params: usize,
+    /// The moments it kept, in f32 values.
+    state_values: usize,
 }
 
 /// A `steps`-step Stage II run into `out` with VL data; Adam steps of lr 2e-4 from the first step on.
@@ -67,8 +85,8 @@ fn overrides(d: &Data, out: &str, steps: u64, shard: bool) -> Vec<String> {
     tiny(d, out, &[&d.robot, &d.human_lab], &extra)
 }
 
-/// Runs two ranks of `job` to completion; the steps each ran.
-fn two_ranks(job: &Job, dir: &Path) -> Vec<u64> {
+/// Runs two ranks of `job` to completion; what each reported.
+fn two_ranks(job: &Job, dir: &Path) -> Vec<Done> {
     let json = serde_json::to_string(job).unwrap();
     ranks::spawn_ranks("sharded_worker", WORKER, 2, dir, |_, c| {
         c.env(JOB, &json);
@@ -76,9 +94,13 @@ fn two_ranks(job: &Job, dir: &Path) -> Vec<u64> {
     .into_iter()
     .map(|(mut child, out)| {
         assert!(child.wait().unwrap().success(), "a rank failed");
-        std::fs::read_to_string(out).unwrap().parse().unwrap()
+        serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap()
     })
     .collect()
+}
+
+fn steps_of(done: &[Done]) -> Vec<u64> {
+    done.iter().map(|d| d.steps).collect()
 }
 
 fn checkpoint_files(run: &Path) -> Vec<(String, Vec<u8>)> {
@@ -116,14 +138,27 @@ fn two_sharded_ranks_equal_two_unsharded_ranks_and_one_process_with_the_combined
     let d = data();
     let dir = d.dir.path().to_path_buf();
     let steps = 3;
+    let mut done = Vec::new();
     for shard in [true, false] {
         let out = if shard { "sharded" } else { "unsharded" };
         let job = Job {
             overrides: overrides(&d, out, steps, shard),
             resume: false,
         };
-        assert_eq!(two_ranks(&job, &dir.join(format!("{out}-ranks"))), vec![steps; 2]);
+        done.push(two_ranks(&job, &dir.join(format!("{out}-ranks"))));
+        assert_eq!(steps_of(&done[done.len() - 1]), vec![steps; 2]);
     }
+    // Sharded, rank 0 kept the moments of the first parameters and rank 1 of the rest, together what each
+    // unsharded rank kept.
+    let ([s0, s1], [u0, u1]) = (&done[0][..], &done[1][..]) else {
+        panic!("two ranks each");
+    };
+    let n = s0.params;
+    assert!(s0.owned.0 == 0 && s0.owned.1 == s1.owned.0 && s1.owned.1 == n, "{s0:?} {s1:?}");
+    assert!(0 < s0.owned.1 && s0.owned.1 < n, "{s0:?}");
+    assert_eq!((u0.owned, u1.owned), ((0, n), (0, n)));
+    assert_eq!(s0.state_values + s1.state_values, u0.state_values);
+    assert!(s0.state_values < u0.state_values && s1.state_values < u0.state_values);
     let mut one = Trainer::new(recipe(&overrides(&d, "one", steps, true)), &WorldConfig::single(), false).unwrap();
     one.run(&ProgressBar::hidden()).unwrap();
 
@@ -135,16 +170,22 @@ fn two_sharded_ranks_equal_two_unsharded_ranks_and_one_process_with_the_combined
     assert_eq!(losses(&sharded).len(), steps as usize);
 
     // One process sums the batch's gradient in another order than the ranks' reduction (which also sends
-    // the losses as f32): close, not equal. Three Adam steps of lr 2e-4 move weights far more than 1e-5.
-    for file in ["model.safetensors", "optimizer.safetensors"] {
+    // the losses as f32): close, not equal. Weights as in the CLI's two-rank test: three Adam steps of lr
+    // 2e-4 move a weight by up to 6e-4, the summation order by far less than 1e-5 (3e-7 seen). Moments
+    // relative to their tensor's largest (2e-6 seen).
+    let max_diff = |x: &Tensor, y: &Tensor| {
+        let (x, y) = (x.flatten_all().unwrap(), y.flatten_all().unwrap());
+        let (x, y) = (x.to_vec1::<f32>().unwrap(), y.to_vec1::<f32>().unwrap());
+        let scale = y.iter().fold(0f32, |m, v| m.max(v.abs()));
+        (x.iter().zip(&y).fold(0f32, |m, (p, q)| m.max((p - q).abs())), scale)
+    };
+    for (file, relative, tol) in [("model.safetensors", false, 1e-5), ("optimizer.safetensors", true, 1e-4)] {
         let (a, b) = (tensors(&sharded, file), tensors(&one, file));
         assert_eq!(a.len(), b.len(), "{file}");
         for (name, x) in &a {
-            let x = x.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            let y = b[name].flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            let scale = y.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-12);
-            let diff = x.iter().zip(&y).fold(0f32, |m, (p, q)| m.max((p - q).abs()));
-            assert!(diff <= 1e-4 * scale + 1e-7, "{file} {name}: max |Δ| {diff}, max |x| {scale}");
+            let (diff, scale) = max_diff(x, &b[name]);
+            let bound = if relative { tol * scale } else { tol };
+            assert!(diff <= bound, "{file} {name}: max |Δ| {diff}, largest value {scale}");
         }
     }
     let (l2, l1) = (losses(&sharded), losses(&one));
@@ -168,12 +209,13 @@ fn a_sharded_run_killed_inside_a_save_resumes_to_the_bytes_of_an_uninterrupted_o
         overrides: overrides(&d, out, steps, true),
         resume,
     };
-    assert_eq!(two_ranks(&job("a", false), &run_dir(&d, "ranks-a")), vec![steps; 2]);
+    assert_eq!(steps_of(&two_ranks(&job("a", false), &run_dir(&d, "ranks-a"))), vec![steps; 2]);
 
     // Rank 0 stops inside the save of step 4, after the ranks' moments were gathered to it; SIGKILL.
     let json = serde_json::to_string(&job("b", false)).unwrap();
     let mut children = ranks::spawn_ranks("sharded_worker", WORKER, 2, &run_dir(&d, "ranks-b"), |r, c| {
-        c.env(JOB, &json).stderr(Stdio::piped());
+        // Rank 1's test harness would report its failure (rank 0 went away): not this test's.
+        c.env(JOB, &json).stdout(Stdio::null()).stderr(Stdio::piped());
         if r == 0 {
             c.env(PAUSE_ENV, "4:files");
         }
@@ -194,7 +236,7 @@ fn a_sharded_run_killed_inside_a_save_resumes_to_the_bytes_of_an_uninterrupted_o
         .collect();
     assert_eq!(kept, ["step_000000002"], "the kill left step 2 only");
 
-    assert_eq!(two_ranks(&job("b", true), &run_dir(&d, "ranks-c")), vec![steps - 2; 2]);
+    assert_eq!(steps_of(&two_ranks(&job("b", true), &run_dir(&d, "ranks-c"))), vec![steps - 2; 2]);
     for ((f, a), (_, b)) in checkpoint_files(&run_dir(&d, "a"))
         .iter()
         .zip(checkpoint_files(&run_dir(&d, "b")))
