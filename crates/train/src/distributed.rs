@@ -445,7 +445,8 @@ impl Collective {
             return Ok(Some(values.to_vec()));
         }
         if self.rank == 0 {
-            self.at_root(|c| c.gather_at_root("gather", values, lens)).map(Some)
+            self.at_root(|c| c.gather_at_root("gather", values, lens))
+                .map(Some)
         } else {
             self.send_to_root("gather", values)?;
             Ok(None)
@@ -485,7 +486,12 @@ impl Collective {
     }
 
     /// Rank 0's part of a gather: its own values, then every other rank's, in rank order.
-    fn gather_at_root(&mut self, op: &'static str, values: &[f32], lens: &[usize]) -> Result<Vec<f32>, DistError> {
+    fn gather_at_root(
+        &mut self,
+        op: &'static str,
+        values: &[f32],
+        lens: &[usize],
+    ) -> Result<Vec<f32>, DistError> {
         let mut all = Vec::with_capacity(lens.iter().sum());
         all.extend_from_slice(values);
         for (r, &n) in lens.iter().enumerate().skip(1) {

@@ -549,7 +549,10 @@ impl AdamW {
     pub fn state_from_flat(&self, all: &[f32]) -> Result<HashMap<String, Tensor>> {
         let want: usize = self.flat_state_lens().iter().sum();
         if all.len() != want {
-            candle_core::bail!("gathered optimizer state of {} values, expected {want}", all.len());
+            candle_core::bail!(
+                "gathered optimizer state of {} values, expected {want}",
+                all.len()
+            );
         }
         let mut out = HashMap::new();
         let mut offset = 0;

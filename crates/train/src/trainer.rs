@@ -287,7 +287,11 @@ impl Trainer {
         Self::check_policy(&recipe, &bundle.policy)?;
 
         let params = params_of(&bundle)?;
-        let mut opt = AdamW::with_options(params, recipe.optim.adamw(), Self::optimizer_options(&recipe, world)?)?;
+        let mut opt = AdamW::with_options(
+            params,
+            recipe.optim.adamw(),
+            Self::optimizer_options(&recipe, world)?,
+        )?;
         let mut ema = match recipe.optim.ema {
             Some(decay) => Some(Ema::new(opt.params(), decay)?),
             None => None,
@@ -716,7 +720,11 @@ impl Trainer {
         for (i, (_, var)) in params.iter().enumerate() {
             let n = var.elem_count();
             if !self.opt.owned().contains(&i) {
-                var.set(&Tensor::from_slice(&all[offset..offset + n], var.dims(), var.device())?)?;
+                var.set(&Tensor::from_slice(
+                    &all[offset..offset + n],
+                    var.dims(),
+                    var.device(),
+                )?)?;
             }
             offset += n;
         }
@@ -728,7 +736,9 @@ impl Trainer {
     /// world size). None on the other ranks, after they sent their share.
     fn full_optimizer_state(&mut self) -> Result<Option<HashMap<String, Tensor>>> {
         if self.opt.shard().world_size == 1 {
-            return Ok((self.collective.rank() == 0).then(|| self.opt.state_tensors()).transpose()?);
+            return Ok((self.collective.rank() == 0)
+                .then(|| self.opt.state_tensors())
+                .transpose()?);
         }
         let mine = self.opt.flat_state()?;
         match self.collective.gather(&mine, &self.opt.flat_state_lens())? {

@@ -233,7 +233,12 @@ fn random_params(seed: u64) -> Vec<(String, Var)> {
     ];
     shapes
         .iter()
-        .map(|(n, d)| (n.to_string(), Var::from_tensor(&random(&mut rng, d, 0.5)).unwrap()))
+        .map(|(n, d)| {
+            (
+                n.to_string(),
+                Var::from_tensor(&random(&mut rng, d, 0.5)).unwrap(),
+            )
+        })
         .collect()
 }
 
@@ -289,9 +294,17 @@ fn the_fused_pass_gives_the_tensor_ops_bits_over_several_steps() {
         );
         assert_eq!(a, b);
         for (i, ((name, x), (_, y))) in fused.params().iter().zip(ops.params()).enumerate() {
-            assert_eq!(bits(x.as_tensor()), bits(y.as_tensor()), "{name} after step {step}");
+            assert_eq!(
+                bits(x.as_tensor()),
+                bits(y.as_tensor()),
+                "{name} after step {step}"
+            );
             let moved = bits(x.as_tensor()) != before[i];
-            assert_eq!(moved, grads.0[i].is_some(), "{name} at step {step}: moved = {moved}");
+            assert_eq!(
+                moved,
+                grads.0[i].is_some(),
+                "{name} at step {step}: moved = {moved}"
+            );
         }
     }
     let (sa, sb) = (fused.state_tensors().unwrap(), ops.state_tensors().unwrap());
@@ -309,15 +322,28 @@ fn the_gradient_norm_equals_an_f64_reference() {
     let opt = optimizer(4, Kernel::Auto, Shard::WHOLE);
     let mut grads = random_grads(&opt, 0);
     // An f64 gradient takes the tensor path; f32 ones are read in place (contiguous or not).
-    grads.0.push(Some(Tensor::new(&[3.0f64, -4.0], &Device::Cpu).unwrap()));
+    grads
+        .0
+        .push(Some(Tensor::new(&[3.0f64, -4.0], &Device::Cpu).unwrap()));
     let mut want = 0.0f64;
     for g in grads.0.iter().flatten() {
-        for x in g.to_dtype(DType::F64).unwrap().flatten_all().unwrap().to_vec1::<f64>().unwrap() {
+        for x in g
+            .to_dtype(DType::F64)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f64>()
+            .unwrap()
+        {
             want += x * x;
         }
     }
     let got = grads.global_norm().unwrap();
-    assert!((got - want.sqrt()).abs() <= 1e-12 * want.sqrt(), "{got} vs {}", want.sqrt());
+    assert!(
+        (got - want.sqrt()).abs() <= 1e-12 * want.sqrt(),
+        "{got} vs {}",
+        want.sqrt()
+    );
 }
 
 #[test]
@@ -367,7 +393,16 @@ fn shards_update_their_part_of_the_whole_and_their_states_make_up_its_state() {
     let world = 3;
     let mut whole = optimizer(5, Kernel::Auto, Shard::WHOLE);
     let mut shards: Vec<AdamW> = (0..world)
-        .map(|rank| optimizer(5, Kernel::Auto, Shard { rank, world_size: world }))
+        .map(|rank| {
+            optimizer(
+                5,
+                Kernel::Auto,
+                Shard {
+                    rank,
+                    world_size: world,
+                },
+            )
+        })
         .collect();
     let start: Vec<Vec<u32>> = whole.params().iter().map(|(_, v)| bits(v.as_tensor())).collect();
     for step in 0..3 {
@@ -383,15 +418,30 @@ fn shards_update_their_part_of_the_whole_and_their_states_make_up_its_state() {
             let got = bits(s.params()[i].1.as_tensor());
             if s.owned().contains(&i) {
                 owners[i] += 1;
-                assert_eq!(got, bits(whole.params()[i].1.as_tensor()), "owned {}", whole.params()[i].0);
+                assert_eq!(
+                    got,
+                    bits(whole.params()[i].1.as_tensor()),
+                    "owned {}",
+                    whole.params()[i].0
+                );
             } else {
-                assert_eq!(got, start[i], "rank {} moved {}, not its own", s.shard().rank, whole.params()[i].0);
+                assert_eq!(
+                    got,
+                    start[i],
+                    "rank {} moved {}, not its own",
+                    s.shard().rank,
+                    whole.params()[i].0
+                );
             }
         }
         assert_eq!(s.steps(), whole.steps());
     }
     assert_eq!(owners, vec![1; owners.len()], "every parameter has one owner");
-    assert!(shards.iter().all(|s| !s.owned().is_empty()), "{:?}", shards[0].shard_ranges());
+    assert!(
+        shards.iter().all(|s| !s.owned().is_empty()),
+        "{:?}",
+        shards[0].shard_ranges()
+    );
 
     // The ranks' flat states, end to end, are the whole optimizer's state.
     let flat: Vec<f32> = shards.iter().flat_map(|s| s.flat_state().unwrap()).collect();
@@ -406,7 +456,14 @@ fn shards_update_their_part_of_the_whole_and_their_states_make_up_its_state() {
     assert!(shards[0].state_from_flat(&flat[1..]).is_err());
 
     // A shard restores its part from the whole state, and steps on as the whole does.
-    let mut resumed = optimizer(5, Kernel::Auto, Shard { rank: 2, world_size: world });
+    let mut resumed = optimizer(
+        5,
+        Kernel::Auto,
+        Shard {
+            rank: 2,
+            world_size: world,
+        },
+    );
     for ((_, v), (_, w)) in resumed.params().iter().zip(whole.params()) {
         v.set(w.as_tensor()).unwrap();
     }
@@ -415,6 +472,9 @@ fn shards_update_their_part_of_the_whole_and_their_states_make_up_its_state() {
     whole.step(&grads, 1e-2).unwrap();
     resumed.step(&grads, 1e-2).unwrap();
     for i in resumed.owned() {
-        assert_eq!(bits(resumed.params()[i].1.as_tensor()), bits(whole.params()[i].1.as_tensor()));
+        assert_eq!(
+            bits(resumed.params()[i].1.as_tensor()),
+            bits(whole.params()[i].1.as_tensor())
+        );
     }
 }

@@ -154,17 +154,31 @@ fn two_sharded_ranks_equal_two_unsharded_ranks_and_one_process_with_the_combined
         panic!("two ranks each");
     };
     let n = s0.params;
-    assert!(s0.owned.0 == 0 && s0.owned.1 == s1.owned.0 && s1.owned.1 == n, "{s0:?} {s1:?}");
+    assert!(
+        s0.owned.0 == 0 && s0.owned.1 == s1.owned.0 && s1.owned.1 == n,
+        "{s0:?} {s1:?}"
+    );
     assert!(0 < s0.owned.1 && s0.owned.1 < n, "{s0:?}");
     assert_eq!((u0.owned, u1.owned), ((0, n), (0, n)));
     assert_eq!(s0.state_values + s1.state_values, u0.state_values);
     assert!(s0.state_values < u0.state_values && s1.state_values < u0.state_values);
-    let mut one = Trainer::new(recipe(&overrides(&d, "one", steps, true)), &WorldConfig::single(), false).unwrap();
+    let mut one = Trainer::new(
+        recipe(&overrides(&d, "one", steps, true)),
+        &WorldConfig::single(),
+        false,
+    )
+    .unwrap();
     one.run(&ProgressBar::hidden()).unwrap();
 
     let (sharded, unsharded, one) = (dir.join("sharded"), dir.join("unsharded"), dir.join("one"));
-    for ((f, a), (_, b)) in checkpoint_files(&sharded).iter().zip(checkpoint_files(&unsharded)) {
-        assert!(*a == b, "{f}: the sharded run's differs from the unsharded ranks'");
+    for ((f, a), (_, b)) in checkpoint_files(&sharded)
+        .iter()
+        .zip(checkpoint_files(&unsharded))
+    {
+        assert!(
+            *a == b,
+            "{f}: the sharded run's differs from the unsharded ranks'"
+        );
     }
     assert_eq!(losses(&sharded), losses(&unsharded));
     assert_eq!(losses(&sharded).len(), steps as usize);
@@ -177,15 +191,24 @@ fn two_sharded_ranks_equal_two_unsharded_ranks_and_one_process_with_the_combined
         let (x, y) = (x.flatten_all().unwrap(), y.flatten_all().unwrap());
         let (x, y) = (x.to_vec1::<f32>().unwrap(), y.to_vec1::<f32>().unwrap());
         let scale = y.iter().fold(0f32, |m, v| m.max(v.abs()));
-        (x.iter().zip(&y).fold(0f32, |m, (p, q)| m.max((p - q).abs())), scale)
+        (
+            x.iter().zip(&y).fold(0f32, |m, (p, q)| m.max((p - q).abs())),
+            scale,
+        )
     };
-    for (file, relative, tol) in [("model.safetensors", false, 1e-5), ("optimizer.safetensors", true, 1e-4)] {
+    for (file, relative, tol) in [
+        ("model.safetensors", false, 1e-5),
+        ("optimizer.safetensors", true, 1e-4),
+    ] {
         let (a, b) = (tensors(&sharded, file), tensors(&one, file));
         assert_eq!(a.len(), b.len(), "{file}");
         for (name, x) in &a {
             let (diff, scale) = max_diff(x, &b[name]);
             let bound = if relative { tol * scale } else { tol };
-            assert!(diff <= bound, "{file} {name}: max |Δ| {diff}, largest value {scale}");
+            assert!(
+                diff <= bound,
+                "{file} {name}: max |Δ| {diff}, largest value {scale}"
+            );
         }
     }
     let (l2, l1) = (losses(&sharded), losses(&one));
@@ -209,7 +232,10 @@ fn a_sharded_run_killed_inside_a_save_resumes_to_the_bytes_of_an_uninterrupted_o
         overrides: overrides(&d, out, steps, true),
         resume,
     };
-    assert_eq!(steps_of(&two_ranks(&job("a", false), &run_dir(&d, "ranks-a"))), vec![steps; 2]);
+    assert_eq!(
+        steps_of(&two_ranks(&job("a", false), &run_dir(&d, "ranks-a"))),
+        vec![steps; 2]
+    );
 
     // Rank 0 stops inside the save of step 4, after the ranks' moments were gathered to it; SIGKILL.
     let json = serde_json::to_string(&job("b", false)).unwrap();
@@ -236,7 +262,10 @@ fn a_sharded_run_killed_inside_a_save_resumes_to_the_bytes_of_an_uninterrupted_o
         .collect();
     assert_eq!(kept, ["step_000000002"], "the kill left step 2 only");
 
-    assert_eq!(steps_of(&two_ranks(&job("b", true), &run_dir(&d, "ranks-c"))), vec![steps - 2; 2]);
+    assert_eq!(
+        steps_of(&two_ranks(&job("b", true), &run_dir(&d, "ranks-c"))),
+        vec![steps - 2; 2]
+    );
     for ((f, a), (_, b)) in checkpoint_files(&run_dir(&d, "a"))
         .iter()
         .zip(checkpoint_files(&run_dir(&d, "b")))
