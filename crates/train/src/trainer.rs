@@ -703,30 +703,31 @@ impl Trainer {
     }
 
     /// ZeRO-1: each rank updated only the weights it owns; after this every rank holds all of them, bit for
-    /// bit (an all-gather of the owned weights in parameter order).
+    /// bit. One all-gather per rank's share (the others contribute nothing to it), so the buffers in flight
+    /// are the size of a share, not of the whole model.
     fn share_updated_weights(&mut self) -> Result<()> {
-        let ranges = self.opt.shard_ranges();
         let params = self.opt.params();
-        let mut own = Vec::new();
-        for (_, var) in &params[self.opt.owned()] {
-            own.extend(var.as_tensor().flatten_all()?.to_vec1::<f32>()?);
-        }
-        let lens: Vec<usize> = ranges
-            .iter()
-            .map(|r| params[r.clone()].iter().map(|(_, v)| v.elem_count()).sum())
-            .collect();
-        let all = self.collective.all_gather(&own, &lens)?;
-        let mut offset = 0;
-        for (i, (_, var)) in params.iter().enumerate() {
-            let n = var.elem_count();
-            if !self.opt.owned().contains(&i) {
-                var.set(&Tensor::from_slice(
-                    &all[offset..offset + n],
-                    var.dims(),
-                    var.device(),
-                )?)?;
+        let (rank, world) = (self.collective.rank(), self.collective.world_size());
+        for (r, range) in self.opt.shard_ranges().into_iter().enumerate() {
+            let mut lens = vec![0; world];
+            lens[r] = params[range.clone()].iter().map(|(_, v)| v.elem_count()).sum();
+            let mut mine = Vec::new();
+            if r == rank {
+                for (_, var) in &params[range.clone()] {
+                    mine.extend(var.as_tensor().flatten_all()?.to_vec1::<f32>()?);
+                }
             }
-            offset += n;
+            let share = self.collective.all_gather(&mine, &lens)?;
+            if r == rank {
+                continue;
+            }
+            let mut offset = 0;
+            for (_, var) in &params[range] {
+                let n = var.elem_count();
+                let t = Tensor::from_slice(&share[offset..offset + n], var.dims(), var.device())?;
+                var.set(&t)?;
+                offset += n;
+            }
         }
         Ok(())
     }

@@ -120,10 +120,11 @@ fn two_processes_match_one_with_the_combined_batch() {
         train(0..BATCH, None, Update::Sgd),
     ];
     let dir = tempfile::tempdir().unwrap();
-    let results: Vec<[Trained; 2]> = ranks::run_ranks("dist_worker", "BRIDGEVLA_DIST_WORKER", 2, dir.path())
-        .iter()
-        .map(|out| serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap())
-        .collect();
+    let results: Vec<[Trained; 2]> =
+        ranks::run_ranks("dist_worker", "BRIDGEVLA_DIST_WORKER", 2, dir.path(), |_, _| {})
+            .iter()
+            .map(|out| serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap())
+            .collect();
     assert_eq!(results[0], results[1], "ranks hold bit-identical weights");
     let [adamw, sgd] = &results[0];
     assert_close("AdamW weights", &adamw.weights, &single[0].weights, 1e-6);

@@ -88,14 +88,11 @@ fn overrides(d: &Data, out: &str, steps: u64, shard: bool) -> Vec<String> {
 /// Runs two ranks of `job` to completion; what each reported.
 fn two_ranks(job: &Job, dir: &Path) -> Vec<Done> {
     let json = serde_json::to_string(job).unwrap();
-    ranks::spawn_ranks("sharded_worker", WORKER, 2, dir, |_, c| {
+    ranks::run_ranks("sharded_worker", WORKER, 2, dir, |_, c| {
         c.env(JOB, &json);
     })
-    .into_iter()
-    .map(|(mut child, out)| {
-        assert!(child.wait().unwrap().success(), "a rank failed");
-        serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap()
-    })
+    .iter()
+    .map(|out| serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap())
     .collect()
 }
 

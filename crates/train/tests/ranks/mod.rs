@@ -4,9 +4,16 @@
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 
-/// Runs `world` ranks of `worker` to completion (asserting each succeeded); the files they wrote, by rank.
-pub fn run_ranks(worker: &str, env_key: &str, world: usize, dir: &Path) -> Vec<PathBuf> {
-    spawn_ranks(worker, env_key, world, dir, |_, _| {})
+/// Runs `world` ranks of `worker` to completion (asserting each succeeded), set up as in [`spawn_ranks`];
+/// the files they wrote, by rank.
+pub fn run_ranks(
+    worker: &str,
+    env_key: &str,
+    world: usize,
+    dir: &Path,
+    configure: impl Fn(usize, &mut Command),
+) -> Vec<PathBuf> {
+    spawn_ranks(worker, env_key, world, dir, configure)
         .into_iter()
         .map(|(mut child, out)| {
             assert!(child.wait().unwrap().success(), "a rank failed");
