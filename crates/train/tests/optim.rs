@@ -252,7 +252,7 @@ fn random_grads(opt: &AdamW, step: u64) -> Grads {
             .map(|(name, var)| {
                 let dims = var.dims();
                 Some(match name.as_str() {
-                    "b.weight" if step % 2 == 0 => return None,
+                    "b.weight" if step.is_multiple_of(2) => return None,
                     "a.weight" => random(&mut rng, &[dims[1], dims[0]], 2.0).t().unwrap(),
                     "d.table" => random(&mut rng, &[var.elem_count() + 9], 2.0)
                         .narrow(0, 4, var.elem_count())
@@ -286,7 +286,7 @@ fn the_fused_pass_gives_the_tensor_ops_bits_over_several_steps() {
         let grads = random_grads(&fused, step);
         let before: Vec<Vec<u32>> = fused.params().iter().map(|(_, v)| bits(v.as_tensor())).collect();
         // Clipping bites on odd steps (the gradient norm is about 2·√150 ≈ 24).
-        let clip = (step % 2 == 1).then_some(3.0);
+        let clip = (!step.is_multiple_of(2)).then_some(3.0);
         let lr = 1e-2 * (step + 1) as f64;
         let (a, b) = (
             fused.step_clipped(&grads, lr, clip).unwrap(),
