@@ -3,7 +3,8 @@
 //! worker path), each computing the gradient of its half of the batch with the global divisor. AdamW barely
 //! notices a gradient off by a constant factor, so the ranks also train with plain SGD and compare gradient
 //! norms: an all-reduce that averaged instead of summed would halve both. The CPU all-reduce's values are
-//! checked directly on three ranks in threads, as is what happens when a rank dies or hangs mid-reduction.
+//! checked directly on three ranks in threads, the gathers' on four, as is what happens when a rank dies or
+//! hangs mid-reduction.
 
 use std::time::Duration;
 
@@ -192,6 +193,31 @@ fn the_cpu_all_reduce_sums_known_vectors_on_three_ranks() {
         // The sum, not the mean (which would be a third of this).
         assert_eq!(v, &vec![6.0, -12.0, 3.0, 6000.0, 0.75]);
         assert_eq!(w, &vec![3.0, 3.0]);
+    }
+}
+
+#[test]
+fn gathers_put_every_ranks_values_end_to_end_in_rank_order() {
+    // Rank r holds r+1 values r·10, r·10+1, ...; rank 1 of four holds none in the second round.
+    let results = in_threads(4, Duration::from_secs(20), |mut c| {
+        let r = c.rank();
+        let mine: Vec<f32> = (0..=r).map(|i| (10 * r + i) as f32).collect();
+        let lens: Vec<usize> = (1..=4).collect();
+        let all = c.all_gather(&mine, &lens).unwrap();
+        let at_root = c.gather(&mine, &lens).unwrap();
+        let lens = [1, 0, 3, 4];
+        let mine = if r == 1 { Vec::new() } else { mine };
+        let again = c.all_gather(&mine, &lens).unwrap();
+        // A share that disagrees with its length fails before anything is sent.
+        let wrong = c.all_gather(&[1.0], &[2, 2, 2, 2]).unwrap_err();
+        (all, at_root, again, wrong)
+    });
+    let want = vec![0., 10., 11., 20., 21., 22., 30., 31., 32., 33.];
+    for (r, (all, at_root, again, wrong)) in results.iter().enumerate() {
+        assert_eq!(all, &want);
+        assert_eq!(at_root.as_ref(), (r == 0).then_some(&want));
+        assert_eq!(again, &[0., 20., 21., 22., 30., 31., 32., 33.]);
+        assert!(matches!(wrong, DistError::Share { got: 1, .. }), "{wrong}");
     }
 }
 
