@@ -3,7 +3,8 @@
 //! worker path), each computing the gradient of its half of the batch with the global divisor. AdamW barely
 //! notices a gradient off by a constant factor, so the ranks also train with plain SGD and compare gradient
 //! norms: an all-reduce that averaged instead of summed would halve both. The CPU all-reduce's values are
-//! checked directly on three ranks in threads, as is what happens when a rank dies or hangs mid-reduction.
+//! checked directly on three ranks in threads, the gathers' on four, as is what happens when a rank dies or
+//! hangs mid-reduction.
 
 use std::time::Duration;
 
@@ -120,10 +121,11 @@ fn two_processes_match_one_with_the_combined_batch() {
         train(0..BATCH, None, Update::Sgd),
     ];
     let dir = tempfile::tempdir().unwrap();
-    let results: Vec<[Trained; 2]> = ranks::run_ranks("dist_worker", "BRIDGEVLA_DIST_WORKER", 2, dir.path())
-        .iter()
-        .map(|out| serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap())
-        .collect();
+    let results: Vec<[Trained; 2]> =
+        ranks::run_ranks("dist_worker", "BRIDGEVLA_DIST_WORKER", 2, dir.path(), |_, _| {})
+            .iter()
+            .map(|out| serde_json::from_str(&std::fs::read_to_string(out).unwrap()).unwrap())
+            .collect();
     assert_eq!(results[0], results[1], "ranks hold bit-identical weights");
     let [adamw, sgd] = &results[0];
     assert_close("AdamW weights", &adamw.weights, &single[0].weights, 1e-6);
@@ -195,6 +197,31 @@ fn the_cpu_all_reduce_sums_known_vectors_on_three_ranks() {
 }
 
 #[test]
+fn gathers_put_every_ranks_values_end_to_end_in_rank_order() {
+    // Rank r holds r+1 values r·10, r·10+1, ...; rank 1 of four holds none in the second round.
+    let results = in_threads(4, Duration::from_secs(20), |mut c| {
+        let r = c.rank();
+        let mine: Vec<f32> = (0..=r).map(|i| (10 * r + i) as f32).collect();
+        let lens: Vec<usize> = (1..=4).collect();
+        let all = c.all_gather(&mine, &lens).unwrap();
+        let at_root = c.gather(&mine, &lens).unwrap();
+        let lens = [1, 0, 3, 4];
+        let mine = if r == 1 { Vec::new() } else { mine };
+        let again = c.all_gather(&mine, &lens).unwrap();
+        // A share that disagrees with its length fails before anything is sent.
+        let wrong = c.all_gather(&[1.0], &[2, 2, 2, 2]).unwrap_err();
+        (all, at_root, again, wrong)
+    });
+    let want = vec![0., 10., 11., 20., 21., 22., 30., 31., 32., 33.];
+    for (r, (all, at_root, again, wrong)) in results.iter().enumerate() {
+        assert_eq!(all, &want);
+        assert_eq!(at_root.as_ref(), (r == 0).then_some(&want));
+        assert_eq!(again, &[0., 20., 21., 22., 30., 31., 32., 33.]);
+        assert!(matches!(wrong, DistError::Share { got: 1, .. }), "{wrong}");
+    }
+}
+
+#[test]
 fn a_rank_that_exits_mid_all_reduce_is_named_by_every_other_rank() {
     let results = in_threads(3, Duration::from_secs(20), |mut c| {
         if c.rank() == 2 {
@@ -209,7 +236,7 @@ fn a_rank_that_exits_mid_all_reduce_is_named_by_every_other_rank() {
     assert!(e0.to_string().contains("rank 2 closed the connection"), "{e0}");
     // Rank 1 waits on rank 0, which tells it whom the reduction failed on.
     let e1 = results[1].as_ref().unwrap();
-    assert!(matches!(e1, DistError::PeerFailed { rank: 2 }), "{e1}");
+    assert!(matches!(e1, DistError::PeerFailed { rank: 2, .. }), "{e1}");
 }
 
 #[test]
