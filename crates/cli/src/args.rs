@@ -373,6 +373,10 @@ pub struct EvalArgs {
     /// Also write an MP4 of the head view per trial into OUT/videos.
     #[arg(long)]
     pub videos: bool,
+    /// Also write a JSON-lines trace per trial into OUT/traces: a line per chunk with the observed poses,
+    /// the chunk, and each executed world-frame target beside the pose the arm reached.
+    #[arg(long)]
+    pub traces: bool,
     /// Seeds the policy's own randomness (flow-matching noise), not the layouts.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,

@@ -237,7 +237,8 @@ fn bench_memory_prints_its_prediction_as_the_last_line() {
     let sum: u64 = parts.iter().map(|k| b[k].as_u64().unwrap()).sum();
     assert_eq!(v["peak_bytes"].as_u64(), Some(sum));
     assert!(v["cpu"].is_string() && v["kernels"].is_string(), "{v}");
-    assert_eq!(v["modelled_only"], serde_json::json!(["lora"]));
+    // Every option asked for (LoRA, f32 at world size 1) is what the trainer runs.
+    assert_eq!(v["modelled_only"], serde_json::json!([]));
     let bad = bridgevla(&[
         "bench",
         "memory",

@@ -87,6 +87,10 @@ pub struct EvalConfig {
     pub strips: Option<PathBuf>,
     /// Where to write one MP4 of the head view per trial (every frame, 15 fps), if anywhere.
     pub videos: Option<PathBuf>,
+    /// Where to write one JSON-lines trace per trial (`<task>_trial<i>.jsonl`), if anywhere: a line per
+    /// chunk with the observed poses, the chunk, and the world-frame targets executed with the poses the
+    /// arms reached, so that a failure can be placed (a jump the IK could not follow, a drift, a grasp).
+    pub traces: Option<PathBuf>,
     /// Seeds the policy's own randomness per trial (not the layouts).
     pub seed: u64,
 }
@@ -102,6 +106,7 @@ impl Default for EvalConfig {
             image_size: crate::collect::SIM_S_SIZE,
             strips: None,
             videos: None,
+            traces: None,
             seed: 0,
         }
     }
@@ -190,6 +195,7 @@ fn trial(
     let mut progress = setup.score(&sim);
     let mut strip = Vec::new();
     let mut video = Vec::new();
+    let mut trace = Vec::new();
     let blank = [Rgb::black(0, 0), Rgb::black(0, 0), Rgb::black(0, 0)];
     let max = task.max_frames();
     while sim.frame_index() < max && !setup.success(&sim) {
@@ -212,9 +218,18 @@ fn trial(
         let targets = execute_eef6d([&eef[0], &eef[1]], &chunk.eef6d).map_err(|e| SimError::Policy {
             message: e.to_string(),
         })?;
+        let mut executed = Vec::new();
         for (i, t) in targets.iter().enumerate().take(cfg.execute_steps.clamp(1, k)) {
             let grip = [chunk.gripper[2 * i] > 0.5, chunk.gripper[2 * i + 1] > 0.5];
             sim.frame([*t[0].isometry(), *t[1].isometry()], grip);
+            if cfg.traces.is_some() {
+                let reached = sim.eef_poses().map(Pose::from_isometry);
+                executed.push(serde_json::json!({
+                    "target": [t[0].to_xyz_quat(), t[1].to_xyz_quat()],
+                    "reached": [reached[0].to_xyz_quat(), reached[1].to_xyz_quat()],
+                    "grip": grip,
+                }));
+            }
             progress = progress.max(setup.score(&sim));
             let keep_strip = cfg.strips.is_some() && sim.frame_index() % 10 == 0;
             if (keep_strip || cfg.videos.is_some())
@@ -232,6 +247,17 @@ fn trial(
             if sim.frame_index() >= max || setup.success(&sim) {
                 break;
             }
+        }
+        if cfg.traces.is_some() {
+            trace.push(serde_json::json!({
+                "frame": obs.frame,
+                "eef": [eef[0].to_xyz_quat(), eef[1].to_xyz_quat()],
+                "gripper_state": obs.gripper,
+                "eef6d": chunk.eef6d,
+                "gripper": chunk.gripper,
+                "executed": executed,
+                "progress": progress,
+            }));
         }
     }
     let success = setup.success(&sim);
@@ -262,6 +288,11 @@ fn trial(
             }
         })?;
     }
+    if let Some(dir) = &cfg.traces {
+        let path = dir.join(format!("{}_trial{index}.jsonl", task.name()));
+        let text: String = trace.iter().map(|line| format!("{line}\n")).collect();
+        std::fs::write(&path, text).map_err(SimError::io(&path))?;
+    }
     Ok((result, strip))
 }
 
@@ -269,7 +300,7 @@ fn trial(
 pub fn evaluate(cfg: &EvalConfig, policy: &mut dyn Policy) -> Result<EvalReport> {
     let mut renderer = None;
     let mut trials = Vec::new();
-    for dir in [&cfg.strips, &cfg.videos].into_iter().flatten() {
+    for dir in [&cfg.strips, &cfg.videos, &cfg.traces].into_iter().flatten() {
         std::fs::create_dir_all(dir).map_err(SimError::io(dir))?;
     }
     for &task in &cfg.tasks {

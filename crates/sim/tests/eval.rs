@@ -230,7 +230,7 @@ fn vision_language_pairs_follow_scene_state() {
 }
 
 #[test]
-fn rollouts_can_be_saved_as_strips_and_videos() {
+fn rollouts_can_be_saved_as_strips_videos_and_traces() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = EvalConfig {
         tasks: vec![TaskKind::OpenDrawer],
@@ -238,6 +238,7 @@ fn rollouts_can_be_saved_as_strips_and_videos() {
         image_size: 64,
         strips: Some(dir.path().join("strips")),
         videos: Some(dir.path().join("videos")),
+        traces: Some(dir.path().join("traces")),
         ..EvalConfig::default()
     };
     let report = evaluate(&cfg, &mut ExpertPolicy::new(8)).unwrap();
@@ -246,6 +247,36 @@ fn rollouts_can_be_saved_as_strips_and_videos() {
     assert_eq!(&png[1..4], b"PNG");
     let info = bridgevla_data::video::probe(&dir.path().join("videos/open_drawer_trial0.mp4")).unwrap();
     assert_eq!(info.frames, report.trials[0].frames);
+    // The trace: a line per chunk, every executed frame once; the expert's targets are within reach, so
+    // each arm reaches its target to the IK's tolerance, and a chunk starts where the last one ended.
+    let trace = std::fs::read_to_string(dir.path().join("traces/open_drawer_trial0.jsonl")).unwrap();
+    let lines: Vec<serde_json::Value> = trace.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let executed: Vec<&serde_json::Value> = lines
+        .iter()
+        .flat_map(|l| l["executed"].as_array().unwrap())
+        .collect();
+    assert_eq!(executed.len(), report.trials[0].frames);
+    let xyz = |v: &serde_json::Value| -> Vec<f64> { (0..3).map(|i| v[i].as_f64().unwrap()).collect() };
+    let dist = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
+    for e in &executed {
+        for arm in 0..2 {
+            let gap = dist(&xyz(&e["target"][arm]), &xyz(&e["reached"][arm]));
+            assert!(
+                gap < 5e-3,
+                "target {} reached {}",
+                e["target"][arm],
+                e["reached"][arm]
+            );
+        }
+    }
+    for pair in lines.windows(2) {
+        let last = pair[0]["executed"].as_array().unwrap().last().unwrap();
+        assert_eq!(pair[1]["eef"], last["reached"]);
+        assert_eq!(
+            pair[1]["frame"].as_u64().unwrap(),
+            pair[0]["frame"].as_u64().unwrap() + 8
+        );
+    }
     report.write(dir.path(), "expert", "none").unwrap();
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("results.json")).unwrap()).unwrap();

@@ -756,12 +756,12 @@ pub fn estimate(policy: &PolicyConfig, vlm: &Qwen25VlConfig, cfg: &MemoryConfig)
     };
     let embed_grad = if frozen_elems > 0 { 0 } else { 4 * embed };
     let backward_ws = gemm + (2 * t.largest_scores).max(packed_operand).max(embed_grad);
-    // Optimizer (the graph is gone by then): `AdamW::apply` on the largest parameter holds at most seven
-    // tensors of its size at once (the scaled gradient, the new m and v, the decayed weight, and the
-    // denominator's three steps while its first is a temporary of the statement); the gradient norm's f64
-    // square needs four.
-    // Sharded, a rank updates its 1/N of each parameter.
-    let optimizer_ws = gemm + 4 * 7 * largest_param / n;
+    // Optimizer (the graph is gone by then): on a GPU, `AdamW::apply`'s tensor ops on the largest parameter
+    // hold at most seven tensors of its size at once (the scaled gradient, the new m and v, the decayed
+    // weight, and the denominator's three steps while its first is a temporary of the statement). The
+    // CPU's fused in-place pass holds none, so there this term is an upper bound. Sharded, a rank owns
+    // whole parameters, the largest one included.
+    let optimizer_ws = gemm + 4 * 7 * largest_param;
     let states = b.weights + b.master_weights + b.moments + b.gradients;
     let phase_peaks = PhasePeaks {
         backward: states + b.activations + backward_ws,
@@ -780,7 +780,9 @@ pub fn estimate(policy: &PolicyConfig, vlm: &Qwen25VlConfig, cfg: &MemoryConfig)
     if cfg.checkpointing {
         modelled_only.push("checkpointing".to_string());
     }
-    if sharded {
+    if sharded && bf16 {
+        // `optim.shard_state` shards the moments of f32 variables today; bf16 replicas with sharded f32
+        // masters are the GPU recipe's, not yet run.
         modelled_only.push("zero1_sharding".to_string());
     }
     Ok(MemoryEstimate {

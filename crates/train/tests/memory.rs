@@ -82,8 +82,7 @@ static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
 
 /// What one case measured.
 struct Measured {
-    /// Live bytes when the measured step starts (weights, moments, buffers kept from the warm-up), counted
-    /// from what the process held before the case began.
+    /// Live bytes when the measured step starts (weights, moments, buffers kept from the warm-up).
     before: usize,
     peak: usize,
 }
@@ -110,9 +109,6 @@ fn vl_items(n: usize, image_size: usize, cfg: &MemoryConfig) -> Vec<VlItem> {
 /// as a LoRA run builds it ([`PolicyBundle::init_lora`], every projection adapted) and trains what the
 /// trainer trains ([`params_of`]); a preset's own VLM config is then used.
 fn measure(policy_cfg: &PolicyConfig, vlm: &Qwen25VlConfig, cfg: &MemoryConfig) -> Measured {
-    // What the process holds before this case builds anything (buffers a thread pool kept from an earlier,
-    // larger case among them) is not this step's: both figures are counted from here.
-    let background = LIVE.load(Ordering::Relaxed);
     let (policy, params): (BridgePolicy, Vec<(String, Var)>) = match cfg.lora_rank {
         Some(rank) => {
             let lora = LoraConfig {
@@ -179,8 +175,8 @@ fn measure(policy_cfg: &PolicyConfig, vlm: &Qwen25VlConfig, cfg: &MemoryConfig) 
     PEAK.store(before, Ordering::Relaxed);
     step(1);
     Measured {
-        before: before.saturating_sub(background),
-        peak: PEAK.load(Ordering::Relaxed).saturating_sub(background),
+        before,
+        peak: PEAK.load(Ordering::Relaxed),
     }
 }
 
@@ -240,64 +236,68 @@ fn preset(name: &str) -> (PolicyConfig, Qwen25VlConfig) {
     )
 }
 
+/// Every measured case, smallest first, in one test: the GEMMs keep their packing buffers between calls,
+/// grown to the largest operand packed so far, so a case measured after a larger one would carry the larger
+/// one's. The `tiny` cases are sized so that the few MiB a smaller case leaves behind stay well inside the
+/// tolerance.
 #[test]
-fn tiny_step_peak_is_predicted() {
-    let (p, v) = preset("tiny");
-    check("tiny b8 r4", &p, &v, MemoryConfig::default());
-}
-
-#[test]
-fn tiny_step_with_vl_samples_peak_is_predicted() {
-    let (p, v) = preset("tiny");
+fn every_step_peak_is_predicted() {
+    let tiny = preset("tiny");
+    let sim_s = preset("sim-s");
+    let cases = [
+        (
+            "tiny b4 r2 vl4",
+            &tiny,
+            MemoryConfig {
+                batch: 4,
+                kv_repeat: 2,
+                vl_batch: 4,
+                ..MemoryConfig::default()
+            },
+        ),
+        // candle autocast as training runs it on a GPU: bf16 copies of every product's operands.
+        (
+            "tiny bf16 b8 r4",
+            &tiny,
+            MemoryConfig {
+                batch: 8,
+                precision: Precision::Bf16,
+                ..MemoryConfig::default()
+            },
+        ),
+        ("tiny b8 r4", &tiny, MemoryConfig::default()),
+        // The LLM frozen (no gradients, no moments), adapters on its seven projections.
+        (
+            "tiny lora4 b8 r4",
+            &tiny,
+            MemoryConfig {
+                lora_rank: Some(4),
+                ..MemoryConfig::default()
+            },
+        ),
+        // Under autocast a frozen base is an f32 variable beside the bf16 copy its product reads.
+        (
+            "sim-s lora8 bf16 b2 r4",
+            &sim_s,
+            MemoryConfig {
+                lora_rank: Some(8),
+                precision: Precision::Bf16,
+                batch: 2,
+                ..MemoryConfig::default()
+            },
+        ),
+        ("sim-s b8 r4", &sim_s, MemoryConfig::default()),
+    ];
+    for (name, (p, v), cfg) in cases {
+        check(name, p, v, cfg);
+    }
+    // One sample (four draws) keeps the mid-size case near a minute on one core.
+    let (p, v) = mid_size();
     let cfg = MemoryConfig {
-        batch: 2,
-        kv_repeat: 2,
-        vl_batch: 2,
+        batch: 1,
         ..MemoryConfig::default()
     };
-    check("tiny b2 r2 vl2", &p, &v, cfg);
-}
-
-#[test]
-fn sim_s_step_peak_is_predicted() {
-    let (p, v) = preset("sim-s");
-    check("sim-s b8 r4", &p, &v, MemoryConfig::default());
-}
-
-#[test]
-fn tiny_bf16_step_peak_is_predicted() {
-    // candle autocast as training runs it on a GPU: bf16 copies of every product's operands.
-    let (p, v) = preset("tiny");
-    let cfg = MemoryConfig {
-        batch: 4,
-        precision: Precision::Bf16,
-        ..MemoryConfig::default()
-    };
-    check("tiny bf16 b4 r4", &p, &v, cfg);
-}
-
-#[test]
-fn tiny_lora_step_peak_is_predicted() {
-    // The LLM frozen (no gradients, no moments), adapters on its seven projections.
-    let (p, v) = preset("tiny");
-    let cfg = MemoryConfig {
-        lora_rank: Some(4),
-        ..MemoryConfig::default()
-    };
-    check("tiny lora4 b8 r4", &p, &v, cfg);
-}
-
-#[test]
-fn sim_s_lora_bf16_step_peak_is_predicted() {
-    // Under autocast a frozen base is an f32 variable beside the bf16 copy its product reads.
-    let (p, v) = preset("sim-s");
-    let cfg = MemoryConfig {
-        lora_rank: Some(8),
-        precision: Precision::Bf16,
-        batch: 2,
-        ..MemoryConfig::default()
-    };
-    check("sim-s lora8 bf16 b2 r4", &p, &v, cfg);
+    check("mid b1 r4", &p, &v, cfg);
 }
 
 /// A policy between `sim-s` and `bridge-4b`: bridge-4b's geometry (224 px views, 128-wide heads, GQA 4:1,
@@ -325,17 +325,6 @@ fn mid_size() -> (PolicyConfig, Qwen25VlConfig) {
     v.eos_token_ids = vec![top - 5];
     (p.expert_width, p.expert_mlp) = (512, 2048);
     (p, v)
-}
-
-#[test]
-fn mid_size_step_peak_is_predicted() {
-    let (p, v) = mid_size();
-    // One sample (four draws) keeps the case near a minute on one core.
-    let cfg = MemoryConfig {
-        batch: 1,
-        ..MemoryConfig::default()
-    };
-    check("mid b1 r4", &p, &v, cfg);
 }
 
 /// bridge-4b's own shapes (its 151,936-row vocabulary included) cut to two vision blocks and two LLM
@@ -401,7 +390,8 @@ fn modelled_options_follow_the_standard_accounting() {
     assert_eq!(zero.breakdown.moments, 8 * trainable / 4);
     assert_eq!(zero.breakdown.weights, base.breakdown.weights);
     assert_eq!(zero.breakdown.gradients, base.breakdown.gradients);
-    assert_eq!(zero.modelled_only, ["zero1_sharding"]);
+    // f32 sharding is what `optim.shard_state` runs; bf16 replicas with sharded masters are modelled only.
+    assert!(zero.modelled_only.is_empty(), "{:?}", zero.modelled_only);
     let zero_bf16 = with(MemoryConfig {
         world_size: 4,
         precision: Precision::Bf16,
@@ -409,6 +399,7 @@ fn modelled_options_follow_the_standard_accounting() {
     });
     assert_eq!(zero_bf16.breakdown.master_weights, 4 * trainable / 4);
     assert_eq!(zero_bf16.breakdown.weights, 2 * total);
+    assert_eq!(zero_bf16.modelled_only, ["zero1_sharding"]);
 
     // Checkpointing: each expert layer keeps its input, one layer's activations are live at a time.
     let ckpt = with(MemoryConfig {

@@ -70,6 +70,7 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
         execute_steps: a.execute_steps,
         strips: a.strips.then(|| a.out.join("strips")),
         videos: a.videos.then(|| a.out.join("videos")),
+        traces: a.traces.then(|| a.out.join("traces")),
         seed: a.seed,
         ..EvalConfig::default()
     };
