@@ -7,9 +7,6 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use bridgevla_actions::{NormMode, NormStatsFile, Normalizer, SourceKind};
-use bridgevla_data::episode::{Episode, FrameSource};
-use bridgevla_data::image::RgbImage;
-use bridgevla_data::lerobot::{DatasetMeta, LeRobotWriter};
 use bridgevla_model::policy::{ChunkRequest, PolicyBundle, inference_policy};
 use bridgevla_train::distributed::WorldConfig;
 use bridgevla_train::recipe::TrainRecipe;
@@ -17,33 +14,8 @@ use bridgevla_train::trainer::Trainer;
 use candle_core::{Device, Tensor};
 use indicatif::ProgressBar;
 
-/// A robot dataset of two short episodes with a head and a left-wrist view.
-fn robot_dataset(dir: &Path) {
-    let mut w = LeRobotWriter::create(dir, &DatasetMeta::new(SourceKind::Robot, 15.0)).unwrap();
-    for (seed, n) in [(0usize, 14usize), (1, 10)] {
-        let mut ep = Episode::new(
-            SourceKind::Robot,
-            15.0,
-            format!("put the cup {seed} into the bowl"),
-        );
-        for i in 0..n {
-            let a = (i * (seed + 1)) as f32 * 0.05;
-            ep.push_frame(
-                [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
-                [0.1 * a, 0.0, 0.5, 0.0, 0.0, (a * 0.3).sin(), (a * 0.3).cos()],
-                [0.2, 0.05 * a, 0.5, 0.0, 0.0, 0.0, 1.0],
-            );
-        }
-        let frames: Vec<RgbImage> = (0..n)
-            .map(|i| RgbImage::new(8, 6, [i as u8 * 9, 100, 200].repeat(48)).unwrap())
-            .collect();
-        ep.gripper = Some((0..n).map(|i| [(i % 5 < 2) as u8 as f32, 1.0]).collect());
-        ep.cameras.head = Some(FrameSource::Decoded(frames.clone().into()));
-        ep.cameras.left_wrist = Some(FrameSource::Decoded(frames.into()));
-        w.write_episode(&ep).unwrap();
-    }
-    w.finish().unwrap();
-}
+#[allow(dead_code)] // each test binary uses part of the shared data helpers
+mod common;
 
 const RECIPE: &str = r#"
 preset = "tiny"
@@ -69,7 +41,8 @@ struct Setup {
 impl Setup {
     fn new() -> Self {
         let dir = tempfile::tempdir().unwrap();
-        robot_dataset(&dir.path().join("robot"));
+        // Two short robot episodes with a head and a left-wrist view.
+        common::dataset(&dir.path().join("robot"), SourceKind::Robot, &[14, 10]);
         std::fs::write(dir.path().join("run.toml"), RECIPE).unwrap();
         Setup { dir }
     }
