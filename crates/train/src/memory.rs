@@ -34,6 +34,8 @@
 
 use std::collections::BTreeMap;
 
+use bridgevla_model::layers::lora::is_adapter_name;
+use bridgevla_model::layers::{LoraConfig, LoraTarget};
 use bridgevla_model::policy::{BridgePolicy, PolicyConfig, frozen_by_lora, parameter_shapes, preset_config};
 use bridgevla_model::qwen2_5_vl::config::Qwen25VlConfig;
 use bridgevla_model::qwen2_5_vl::model::NameLayout;
@@ -682,18 +684,20 @@ pub fn estimate(policy: &PolicyConfig, vlm: &Qwen25VlConfig, cfg: &MemoryConfig)
         cfg.vl_batch > 0 || !no_grad_without_vl(p)
     };
     let frozen = |p: &Param| lora.is_some() && p.is_llm();
+    // The adapters as the model attaches them (every projection targeted), counted from their shapes.
     let adapters: u64 = match lora {
-        Some(r) => {
-            let (h, i) = (tc.hidden_size, tc.intermediate_size);
-            let (q, kv) = (
-                tc.num_attention_heads * tc.head_dim(),
-                tc.num_key_value_heads * tc.head_dim(),
-            );
-            let per_layer = [(h, q), (h, kv), (h, kv), (q, h), (h, i), (h, i), (i, h)]
+        Some(rank) => {
+            let all = LoraConfig {
+                rank,
+                alpha: rank as f64,
+                targets: LoraTarget::ALL.to_vec(),
+            };
+            parameter_shapes(policy, vlm, Some(&all))?
+                .0
                 .iter()
-                .map(|(a, b)| (r * (a + b)) as u64)
-                .sum::<u64>();
-            per_layer * tc.num_hidden_layers as u64
+                .filter(|(name, _)| is_adapter_name(name))
+                .map(|(_, shape)| shape.iter().product::<usize>() as u64)
+                .sum()
         }
         None => 0,
     };
