@@ -10,7 +10,8 @@
 //!   [`extract_chunk`] builds them for frame t with hold-last padding and `is_pad` (SPEC §2–§3).
 //! - [`SourceKind`] and [`Supervision`] — which components each kind of data supervises (paper Table 1),
 //!   with the 6-DoF human baseline switch [`HumanActions`].
-//! - [`execute_eef6d`] — the inverse for execution, `W[t]·a_i`.
+//! - [`execute_eef6d`] — the inverse for execution, `W[t]·a_i`; [`TemporalEnsemble`] — overlapping chunks
+//!   averaged per control step, as ACT executes them.
 //! - [`resample`] — a track at the recipe's `action_hz`.
 //! - [`ChunkErrorSums`] — open-loop error of predicted chunks against recorded ones, beside the recorded motion.
 //! - [`robot_state`] — the optional proprioceptive state input (end-effector poses and grippers).
@@ -33,6 +34,7 @@
 mod chunk;
 mod chunk_error;
 mod component;
+mod ensemble;
 mod error;
 mod execute;
 mod normalize;
@@ -48,6 +50,7 @@ mod track;
 pub use chunk::{ActionChunk, eef6d_chunk, extract_chunk, gripper_chunk, is_sample, pad_mask, wrist3d_chunk};
 pub use chunk_error::{ChunkErrorReport, ChunkErrorSums};
 pub use component::{Component, ComponentSet};
+pub use ensemble::TemporalEnsemble;
 pub use error::{ActionError, Result};
 pub use execute::{execute_eef6d, reexpress_eef6d, wrist3d_positions};
 pub use normalize::{NormMode, NormStats, NormStatsFile, Normalization, Normalizer, StepStats};

@@ -91,6 +91,35 @@ pub struct StudyArgs {
 pub enum SimCommand {
     /// Run scripted experts and write their episodes as a LeRobot v3.0 dataset.
     Collect(CollectArgs),
+    /// Vision-language question–answer pairs about states along expert runs (LLaVA JSON + PNG views),
+    /// for a recipe's `[[vl]]` entries.
+    Vl(VlArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct VlArgs {
+    /// Task names (comma-separated), or `all`.
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub tasks: Vec<String>,
+    /// Layouts (expert runs) per task.
+    #[arg(long)]
+    pub episodes: usize,
+    /// Writes `DIR/vl.json` and `DIR/images/`.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Layout seeds are `seed .. seed + episodes`.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Every N-th frame of each run (default: its start, middle and end).
+    #[arg(long)]
+    pub stride: Option<usize>,
+    /// Each sample holds the policy's three views (head, left wrist, right wrist), not the head view alone.
+    #[arg(long)]
+    pub all_views: bool,
+    /// Spatial questions too: where the grippers and the points they act on are in the head view
+    /// (pixels), and each point relative to each gripper (cm along the head camera's axes).
+    #[arg(long)]
+    pub spatial: bool,
 }
 
 /// Spelled as SPEC §8 does: `robot`, `human_lab`, `human_wild`.
@@ -388,6 +417,10 @@ pub struct EvalArgs {
     /// deterministic chunk that starts from the flow's mean.
     #[arg(long)]
     pub noise_scale: Option<f64>,
+    /// Temporal ensembling (ACT): query the policy at every frame and execute the average of every
+    /// chunk's prediction for that frame, weighted exp(−M·i) with i = 0 the oldest (ACT uses 0.01).
+    #[arg(long, value_name = "M")]
+    pub ensemble: Option<f64>,
     /// Print the report as one JSON object as the last line (after the Markdown table).
     #[arg(long)]
     pub json: bool,

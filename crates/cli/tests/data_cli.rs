@@ -295,6 +295,39 @@ fn stats_writes_norm_stats_for_the_pooled_mixture() {
 }
 
 #[test]
+fn stats_reads_a_training_recipe_through_its_base_chain() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(dir.path().join("recipes")).unwrap();
+    // The base names the preset, the data and where the statistics go; the derived recipe only its run.
+    std::fs::write(
+        dir.path().join("recipes/base.toml"),
+        format!(
+            "name = \"base\"\nstage = \"III\"\npreset = \"tiny\"\nout = \"../runs/base\"\nsteps = 10\n\
+             batch_size = 2\nsupervise = [\"eef6d\", \"gripper\"]\nnorm_stats = \"../runs/ns.json\"\n\
+             [[data]]\npath = {:?}\nmapping = {:?}\n",
+            fixtures().join("lerobot_v21").display().to_string(),
+            fixtures().join("robot_mapping.toml").display().to_string(),
+        ),
+    )
+    .unwrap();
+    let derived = dir.path().join("recipes/derived.toml");
+    std::fs::write(
+        &derived,
+        "base = \"base.toml\"\nname = \"derived\"\nout = \"../runs/derived\"\n",
+    )
+    .unwrap();
+    let (ok, _, err) = run(&["stats", "--config", derived.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    let v: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("runs/ns.json")).unwrap()).unwrap();
+    // Per-step statistics over `tiny`'s horizon (k = 4), not the default 16.
+    let steps = v["norm_stats"]["eef6d"]["per_step"]["mean"]
+        .as_array()
+        .map(Vec::len);
+    assert_eq!(steps, Some(4), "{v}");
+}
+
+#[test]
 fn convert_capture_imports_a_headset_recording() {
     let dir = tempfile::tempdir().unwrap();
     let poses = dir.path().join("capture.jsonl");

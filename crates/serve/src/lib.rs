@@ -28,8 +28,9 @@ pub mod server;
 pub mod signals;
 pub mod wire;
 
+pub use bridgevla_actions::TemporalEnsemble;
 pub use client::{ClientError, PolicyClient, Reply};
-pub use execution::{TemporalEnsemble, reexpress_remainder};
+pub use execution::reexpress_remainder;
 pub use model_policy::ModelPolicy;
 pub use protocol::{ACTION_COLUMNS, ImageU8, Observation, PolicyOutput, RequestError};
 pub use replay::{ReplayConfig, ReplayReport, replay};

@@ -6,7 +6,9 @@
 //! two distractors and the head static, alternated (2 scenes × 4 = 8 trials).
 //!
 //! The policy is queried for a chunk, the first `execute_steps` of it run (`W[t]·a_i`, grippers
-//! thresholded at 0.5), then it replans, until success or the task's frame limit. A trial's progress is
+//! thresholded at 0.5), then it replans, until success or the task's frame limit. With
+//! [`EvalConfig::ensemble`] it is queried at every frame and the overlapping chunks are averaged per frame
+//! ([`TemporalEnsemble`], as ACT executes them). A trial's progress is
 //! the highest score reached, its success a score of 1.
 //!
 //! Results per task and per group (microwave, drawer, mug/cup, other; pick-and-place apart) and overall
@@ -17,7 +19,7 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-use bridgevla_actions::{Pose, execute_eef6d};
+use bridgevla_actions::{Pose, TemporalEnsemble, execute_eef6d};
 use serde::Serialize;
 
 use crate::error::{Result, SimError};
@@ -93,6 +95,10 @@ pub struct EvalConfig {
     pub traces: Option<PathBuf>,
     /// Seeds the policy's own randomness per trial (not the layouts).
     pub seed: u64,
+    /// Temporal ensembling (ACT): the policy is queried at every frame and the executed target is the
+    /// average of every chunk's prediction for that frame, weighted `exp(−m·i)` (i = 0 the oldest), with
+    /// this m. `execute_steps` is then 1.
+    pub ensemble: Option<f64>,
 }
 
 impl Default for EvalConfig {
@@ -108,6 +114,7 @@ impl Default for EvalConfig {
             videos: None,
             traces: None,
             seed: 0,
+            ensemble: None,
         }
     }
 }
@@ -198,6 +205,7 @@ fn trial(
     let mut trace = Vec::new();
     let blank = [Rgb::black(0, 0), Rgb::black(0, 0), Rgb::black(0, 0)];
     let max = task.max_frames();
+    let mut ensemble = cfg.ensemble.map(TemporalEnsemble::new);
     while sim.frame_index() < max && !setup.success(&sim) {
         let images = match renderer.as_mut() {
             Some(r) if policy.needs_images() => r.render_all(&mut sim)?,
@@ -218,9 +226,25 @@ fn trial(
         let targets = execute_eef6d([&eef[0], &eef[1]], &chunk.eef6d).map_err(|e| SimError::Policy {
             message: e.to_string(),
         })?;
+        let grips: Vec<[f64; 2]> = (0..k)
+            .map(|i| [chunk.gripper[2 * i], chunk.gripper[2 * i + 1]])
+            .collect();
+        // The chunk's step i is the target of frame `obs.frame + 1 + i`.
+        let plan: Vec<([Pose; 2], [f64; 2])> = match ensemble.as_mut() {
+            Some(ens) => {
+                ens.add_chunk(obs.frame + 1, &targets, &grips);
+                ens.take(obs.frame + 1).into_iter().collect()
+            }
+            None => targets
+                .iter()
+                .copied()
+                .zip(grips)
+                .take(cfg.execute_steps.clamp(1, k))
+                .collect(),
+        };
         let mut executed = Vec::new();
-        for (i, t) in targets.iter().enumerate().take(cfg.execute_steps.clamp(1, k)) {
-            let grip = [chunk.gripper[2 * i] > 0.5, chunk.gripper[2 * i + 1] > 0.5];
+        for (t, g) in &plan {
+            let grip = [g[0] > 0.5, g[1] > 0.5];
             sim.frame([*t[0].isometry(), *t[1].isometry()], grip);
             if cfg.traces.is_some() {
                 let reached = sim.eef_poses().map(Pose::from_isometry);

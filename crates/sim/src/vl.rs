@@ -9,8 +9,15 @@
 //! DIR/images/    head views, H × W RGB PNG
 //! ```
 //!
-//! States are sampled along expert runs (start, middle, end), so doors are seen both closed and open.
-//! Left and right are from the camera's point of view (image columns).
+//! States are sampled along expert runs (start, middle, end, or every `stride`-th frame), so doors are
+//! seen both closed and open. Left and right are from the camera's point of view (image columns).
+//!
+//! With [`VlOptions::spatial`] each state also gets spatial questions, the grounding Qwen2.5-VL is
+//! pretrained on: where a thing the arms act on is in the head view (pixel coordinates of the image, as
+//! Qwen's `point_2d`), and where it is relative to each gripper, in centimetres along the head camera's
+//! axes (the frame of the bridging action, so that the answer means the same for a hand). With
+//! [`VlOptions::all_views`] a sample holds the policy's three views (head, left wrist, right wrist) in the
+//! order of its prefix.
 
 use std::path::{Path, PathBuf};
 
@@ -21,9 +28,9 @@ use crate::error::{Result, SimError};
 use crate::geom::mujoco_to_opencv;
 use crate::media::write_png;
 use crate::physics::Sim;
-use crate::render::{Renderer, View};
+use crate::render::{Renderer, Rgb, View, intrinsics};
 use crate::rng::SimRng;
-use crate::scene::{Embodiment, Fixture};
+use crate::scene::{Embodiment, Fixture, HEAD_FOVY_DEG};
 use crate::tasks::{LayoutMode, Setup, TaskKind};
 
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -32,10 +39,18 @@ pub struct Turn {
     pub value: String,
 }
 
+/// One image file, or several in prompt order (LLaVA's `"image"` takes either).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum ImageRef {
+    One(String),
+    Many(Vec<String>),
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct VlSample {
     pub id: String,
-    pub image: String,
+    pub image: ImageRef,
     pub conversations: Vec<Turn>,
 }
 
@@ -72,6 +87,104 @@ fn column(head: &Isometry3<f64>, p: &Vector3<f64>) -> f64 {
 
 fn qa(q: String, a: String) -> (String, String) {
     (q, a)
+}
+
+/// The points the arms act on: grasp points of the movable objects and the handles of doors and drawers.
+fn contact_points(setup: &Setup, sim: &Sim) -> Vec<(String, Vector3<f64>)> {
+    let mut out: Vec<(String, Vector3<f64>)> = setup
+        .layout
+        .objects
+        .iter()
+        .enumerate()
+        .map(|(i, o)| (o.noun.clone(), sim.object_grasp_point(i)))
+        .collect();
+    for (joint, noun) in [
+        ("drawer_slide", "the drawer handle"),
+        ("mw_hinge", "the microwave handle"),
+    ] {
+        if let (Some(j), Some(q)) = (sim.joint(joint), sim.joint_value(joint)) {
+            out.push((noun.to_string(), j.handle_at(q)));
+        }
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    out.retain(|(n, _)| seen.insert(n.clone()));
+    out
+}
+
+/// Pixel of world point `p` in a head image `size` pixels square (OpenCV pinhole, the renderer's
+/// intrinsics), or None when it is behind the camera or outside the image.
+pub fn head_pixel(head: &Isometry3<f64>, p: &Vector3<f64>, size: u32) -> Option<(i64, i64)> {
+    let c = mujoco_to_opencv(head).inverse() * Point3::from(*p);
+    if c.z <= 1e-3 {
+        return None;
+    }
+    let [fx, fy, cx, cy] = intrinsics(HEAD_FOVY_DEG, size, size);
+    let (u, v) = (fx * c.x / c.z + cx, fy * c.y / c.z + cy);
+    let inside = |x: f64| (-0.5..size as f64 - 0.5).contains(&x);
+    (inside(u) && inside(v)).then(|| (u.round() as i64, v.round() as i64))
+}
+
+/// `d` (metres, head-camera OpenCV axes: x right, y down, z forward) in words, whole centimetres.
+fn offset_words(d: &Vector3<f64>) -> String {
+    let part = |v: f64, pos: &str, neg: &str| {
+        let cm = (v * 100.0).round();
+        format!("{} cm {}", cm.abs() as i64, if cm < 0.0 { neg } else { pos })
+    };
+    format!(
+        "{}, {}, {}.",
+        part(d.x, "right", "left"),
+        part(d.y, "down", "up"),
+        part(d.z, "farther", "closer")
+    )
+}
+
+/// Spatial questions about the current state of `sim` seen in a head image `size` pixels square: where
+/// each gripper and each contact point is in the image, and where each contact point is relative to each
+/// gripper.
+pub fn spatial_questions(setup: &Setup, sim: &Sim, size: u32) -> Vec<(String, String)> {
+    let head = sim.head();
+    let to_cam = mujoco_to_opencv(&head).inverse().rotation;
+    let who = if setup.layout.embodiment.is_human() {
+        "hand"
+    } else {
+        "gripper"
+    };
+    let grippers = [("left", sim.grasp_point(0)), ("right", sim.grasp_point(1))];
+    let mut out = Vec::new();
+    let points = contact_points(setup, sim);
+    let named = grippers
+        .iter()
+        .map(|(side, p)| (format!("the {side} {who}"), *p))
+        .chain(points.iter().cloned());
+    for (n, p) in named {
+        if let Some((u, v)) = head_pixel(&head, &p, size) {
+            out.push(qa(
+                format!("Point to {n} in the head view."),
+                format!("({u}, {v})"),
+            ));
+        }
+    }
+    for (n, p) in &points {
+        for (side, g) in &grippers {
+            out.push(qa(
+                format!("Where is {n} relative to the {side} {who}?"),
+                offset_words(&(to_cam * (p - g))),
+            ));
+        }
+    }
+    out
+}
+
+/// What [`generate_with`] samples, renders and asks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct VlOptions {
+    /// Every `stride`-th frame of each expert run, the last included (None: start, middle and end).
+    pub stride: Option<usize>,
+    /// Each sample holds the three views of the policy's prefix (head, left wrist, right wrist) instead
+    /// of the head view alone.
+    pub all_views: bool,
+    /// Add [`spatial_questions`] to every state.
+    pub spatial: bool,
 }
 
 /// Question–answer pairs about the current state of `sim`.
@@ -198,6 +311,18 @@ pub fn generate(
     dir: &Path,
     image_size: u32,
 ) -> Result<Vec<VlSample>> {
+    generate_with(tasks, episodes, seed, dir, image_size, VlOptions::default())
+}
+
+/// [`generate`] with the sampling, views and questions of `opts`.
+pub fn generate_with(
+    tasks: &[TaskKind],
+    episodes: usize,
+    seed: u64,
+    dir: &Path,
+    image_size: u32,
+    opts: VlOptions,
+) -> Result<Vec<VlSample>> {
     let images = dir.join("images");
     std::fs::create_dir_all(&images).map_err(SimError::io(&images))?;
     let mut renderer: Option<Renderer> = None;
@@ -212,7 +337,12 @@ pub fn generate(
             }
             let Some(r) = renderer.as_mut() else { continue };
             let plan = setup.plan(&sim);
-            let marks = [0, plan.len() / 2, plan.len()];
+            let marks: Vec<usize> = match opts.stride {
+                Some(n) => (0..=plan.len())
+                    .filter(|k| k % n.max(1) == 0 || *k == plan.len())
+                    .collect(),
+                None => vec![0, plan.len() / 2, plan.len()],
+            };
             let mut rng = SimRng::new(s).fork(0x71 + task as u64);
             for k in 0..=plan.len() {
                 if k > 0 {
@@ -222,19 +352,41 @@ pub fn generate(
                 if !marks.contains(&k) {
                     continue;
                 }
-                sim.forward();
-                let img = r.render(&mut sim, View::Head)?;
                 let id = format!("{}_{s}_{k}", task.name());
-                let rel = PathBuf::from("images").join(format!("{id}.png"));
-                write_png(&dir.join(&rel), &img)?;
-                for (qi, (q, a)) in questions(&setup, &sim, &mut rng).into_iter().enumerate() {
+                let views: Vec<Rgb> = if opts.all_views {
+                    r.render_all(&mut sim)?.into()
+                } else {
+                    sim.forward();
+                    vec![r.render(&mut sim, View::Head)?]
+                };
+                let mut files = Vec::with_capacity(views.len());
+                for (img, view) in views.iter().zip(["head", "left_wrist", "right_wrist"]) {
+                    let name = if opts.all_views {
+                        format!("{id}_{view}.png")
+                    } else {
+                        format!("{id}.png")
+                    };
+                    let rel = PathBuf::from("images").join(name);
+                    write_png(&dir.join(&rel), img)?;
+                    files.push(rel.to_string_lossy().into_owned());
+                }
+                let mut pairs = questions(&setup, &sim, &mut rng);
+                if opts.spatial {
+                    pairs.extend(spatial_questions(&setup, &sim, image_size));
+                }
+                let placeholders = "<image>\n".repeat(files.len());
+                for (qi, (q, a)) in pairs.into_iter().enumerate() {
                     samples.push(VlSample {
                         id: format!("{id}_{qi}"),
-                        image: rel.to_string_lossy().into_owned(),
+                        image: if files.len() == 1 {
+                            ImageRef::One(files[0].clone())
+                        } else {
+                            ImageRef::Many(files.clone())
+                        },
                         conversations: vec![
                             Turn {
                                 from: "human".into(),
-                                value: format!("<image>\n{q}"),
+                                value: format!("{placeholders}{q}"),
                             },
                             Turn {
                                 from: "gpt".into(),

@@ -351,3 +351,104 @@ fn policies_that_need_images_see_all_three_views() {
         "one query per frame with k = 1"
     );
 }
+
+/// Moves the left effector along its own x by `(i + 1)·s` at chunk step i, with s = +1 cm on even
+/// queries and −1 cm on odd ones: chunks that disagree, so that joining them shows.
+struct Alternating {
+    queries: usize,
+}
+
+impl Policy for Alternating {
+    fn name(&self) -> String {
+        "alternating".into()
+    }
+    fn needs_images(&self) -> bool {
+        false
+    }
+    fn reset(&mut self, _: &EpisodeContext<'_>) -> Result<()> {
+        self.queries = 0;
+        Ok(())
+    }
+    fn act(&mut self, _: &Observation<'_>) -> Result<ActionChunk> {
+        let s = if self.queries.is_multiple_of(2) {
+            0.01
+        } else {
+            -0.01
+        };
+        self.queries += 1;
+        let mut eef6d = vec![0.0; 4 * 12];
+        for i in 0..4 {
+            eef6d[12 * i] = (i + 1) as f64 * s;
+        }
+        Ok(ActionChunk {
+            eef6d,
+            gripper: vec![0.0; 4 * 2],
+        })
+    }
+}
+
+#[test]
+fn temporal_ensembling_queries_every_frame_and_averages_the_chunks() {
+    let dir = tempfile::tempdir().unwrap();
+    let frames = |ensemble: Option<f64>, execute_steps: usize| {
+        let cfg = EvalConfig {
+            tasks: vec![TaskKind::OpenDrawer],
+            trials: 1,
+            execute_steps,
+            ensemble,
+            traces: Some(dir.path().to_path_buf()),
+            ..EvalConfig::default()
+        };
+        evaluate(&cfg, &mut Alternating { queries: 0 }).unwrap();
+        let text = std::fs::read_to_string(dir.path().join("open_drawer_trial0.jsonl")).unwrap();
+        let lines: Vec<serde_json::Value> = text.lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+        let start = &lines[0]["eef"][0];
+        let x0: Vec<f64> = (0..3).map(|j| start[j].as_f64().unwrap()).collect();
+        // Displacement of the left effector from its start, along the first move (its own x axis, which
+        // keeps its orientation: the policy never turns it).
+        let first = &lines[0]["executed"][0]["reached"][0];
+        let axis: Vec<f64> = (0..3).map(|j| first[j].as_f64().unwrap() - x0[j]).collect();
+        let norm = axis.iter().map(|a| a * a).sum::<f64>().sqrt();
+        let along = |p: &serde_json::Value| {
+            (0..3)
+                .map(|j| (p[j].as_f64().unwrap() - x0[j]) * axis[j] / norm)
+                .sum::<f64>()
+        };
+        let per_frame: Vec<f64> = lines
+            .iter()
+            .flat_map(|l| l["executed"].as_array().unwrap().clone())
+            .map(|e| along(&e["reached"][0]))
+            .take(12)
+            .collect();
+        (lines.len(), per_frame)
+    };
+    // The same arithmetic on translations alone: query f at frame f, equal weights (m = 0).
+    let mut expected = Vec::new();
+    let mut pending: std::collections::BTreeMap<usize, Vec<f64>> = Default::default();
+    let mut x = 0.0;
+    for f in 0..12 {
+        let s = if f % 2 == 0 { 0.01 } else { -0.01 };
+        for i in 0..4 {
+            pending.entry(f + 1 + i).or_default().push(x + (i + 1) as f64 * s);
+        }
+        let preds = pending.remove(&(f + 1)).unwrap();
+        x = preds.iter().sum::<f64>() / preds.len() as f64;
+        expected.push(x);
+    }
+    let (chunks, got) = frames(Some(0.0), 8);
+    assert!(chunks >= 12, "one query per frame: {chunks} chunks");
+    for (f, (g, e)) in got.iter().zip(&expected).enumerate() {
+        assert!(
+            (g - e).abs() < 1e-3,
+            "frame {}: {g:.4} m, expected {e:.4} m",
+            f + 1
+        );
+    }
+    // Executed one step at a time without ensembling, the chunks alternate: +1 cm, −1 cm, ...
+    let (_, plain) = frames(None, 1);
+    assert!((plain[1] - 0.0).abs() < 1e-3 && (got[1] - expected[1]).abs() < 1e-3);
+    assert!(
+        (expected[1] - plain[1]).abs() > 5e-3,
+        "the two executions differ at frame 2"
+    );
+}

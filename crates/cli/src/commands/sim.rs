@@ -1,5 +1,5 @@
-//! `bridgevla sim collect` and `bridgevla eval`: scripted demonstrations into datasets, and closed-loop
-//! evaluation in the simulated benchmark.
+//! `bridgevla sim collect`, `sim vl` and `bridgevla eval`: scripted demonstrations into datasets,
+//! vision-language pairs from the same scenes, and closed-loop evaluation in the simulated benchmark.
 
 use std::process::ExitCode;
 
@@ -12,13 +12,32 @@ use bridgevla_sim::perturb::Perturb;
 use bridgevla_sim::policy::{ExpertPolicy, Policy};
 use bridgevla_sim::scene::Embodiment as SimEmbodiment;
 use bridgevla_sim::tasks::TaskKind;
+use bridgevla_sim::vl::{VlOptions, generate_with};
 
-use crate::args::{CollectArgs, Embodiment, EvalArgs, EvalInpaint, EvalProtocol, SimCommand};
+use crate::args::{CollectArgs, Embodiment, EvalArgs, EvalInpaint, EvalProtocol, SimCommand, VlArgs};
 
 pub fn run(cmd: SimCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         SimCommand::Collect(a) => collect_cmd(a),
+        SimCommand::Vl(a) => vl_cmd(a),
     }
+}
+
+fn vl_cmd(a: VlArgs) -> anyhow::Result<ExitCode> {
+    let tasks = TaskKind::parse_list(&a.tasks.join(",")).context("--tasks")?;
+    let opts = VlOptions {
+        stride: a.stride,
+        all_views: a.all_views,
+        spatial: a.spatial,
+    };
+    // The same image size as `sim collect`: the loader letterboxes both to the preset's size.
+    let samples = generate_with(&tasks, a.episodes, a.seed, &a.out, SIM_S_SIZE, opts)
+        .with_context(|| format!("writing vision-language data into {}", a.out.display()))?;
+    println!(
+        "{}",
+        serde_json::json!({"samples": samples.len(), "path": a.out.join("vl.json")})
+    );
+    Ok(ExitCode::SUCCESS)
 }
 
 fn collect_cmd(a: CollectArgs) -> anyhow::Result<ExitCode> {
@@ -53,6 +72,16 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
             "--noise-scale must be a finite number ≥ 0, got {s}"
         );
     }
+    if let Some(m) = a.ensemble {
+        anyhow::ensure!(
+            m.is_finite() && m >= 0.0,
+            "--ensemble must be a finite number ≥ 0, got {m}"
+        );
+        anyhow::ensure!(
+            a.inpaint == EvalInpaint::None,
+            "--ensemble and --inpaint are two ways of joining chunks: choose one"
+        );
+    }
     let tasks = if a.tasks.is_empty() {
         TaskKind::PAPER.to_vec()
     } else {
@@ -72,6 +101,7 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
         videos: a.videos.then(|| a.out.join("videos")),
         traces: a.traces.then(|| a.out.join("traces")),
         seed: a.seed,
+        ensemble: a.ensemble,
         ..EvalConfig::default()
     };
     let (mut policy, name): (Box<dyn Policy>, String) = if a.checkpoint.as_os_str() == "expert" {
