@@ -96,20 +96,27 @@ pub enum SimCommand {
     Vl(VlArgs),
 }
 
+/// Which expert runs a `sim` command records: tasks, runs per task, the first layout seed, the output folder.
 #[derive(Debug, Args)]
-pub struct VlArgs {
+pub struct SimRuns {
     /// Task names (comma-separated), or `all`.
     #[arg(long, value_delimiter = ',', required = true)]
     pub tasks: Vec<String>,
-    /// Layouts (expert runs) per task.
+    /// Episodes (expert runs, each on its own layout) per task.
     #[arg(long)]
     pub episodes: usize,
-    /// Writes `DIR/vl.json` and `DIR/images/`.
     #[arg(long)]
     pub out: PathBuf,
-    /// Layout seeds are `seed .. seed + episodes`.
+    /// Layout seed of the first run; each further run takes the next seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+}
+
+#[derive(Debug, Args)]
+pub struct VlArgs {
+    // Writes `OUT/vl.json` and `OUT/images/`.
+    #[command(flatten)]
+    pub runs: SimRuns,
     /// Every N-th frame of each run (default: its start, middle and end).
     #[arg(long)]
     pub stride: Option<usize>,
@@ -135,16 +142,8 @@ pub enum Embodiment {
 pub struct CollectArgs {
     #[arg(long, value_enum)]
     pub embodiment: Embodiment,
-    /// Task names (comma-separated), or `all`.
-    #[arg(long, value_delimiter = ',', required = true)]
-    pub tasks: Vec<String>,
-    /// Episodes per task.
-    #[arg(long)]
-    pub episodes: usize,
-    #[arg(long)]
-    pub out: PathBuf,
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    #[command(flatten)]
+    pub runs: SimRuns,
     /// Robot: recovery demonstrations. Each run is pushed off the expert's plan once, in free space,
     /// and recorded from the push on, the offset decaying back to the plan over 10 frames.
     #[arg(long)]

@@ -73,10 +73,15 @@ fn things(setup: &Setup, sim: &Sim) -> Vec<(String, Vector3<f64>)> {
         };
         out.push((name, Vector3::new(at[0], at[1], crate::scene::TABLE_Z)));
     }
-    // Two distractors may share a noun with nothing else; keep nouns unique so answers are unambiguous.
+    unique_names(out)
+}
+
+/// The first of each name: two distractors may share a noun with nothing else, and answers must be
+/// unambiguous.
+fn unique_names(mut named: Vec<(String, Vector3<f64>)>) -> Vec<(String, Vector3<f64>)> {
     let mut seen = std::collections::BTreeSet::new();
-    out.retain(|(n, _)| seen.insert(n.clone()));
-    out
+    named.retain(|(n, _)| seen.insert(n.clone()));
+    named
 }
 
 /// Image column of a world point in the head view (OpenCV x), for left/right answers.
@@ -106,9 +111,7 @@ fn contact_points(setup: &Setup, sim: &Sim) -> Vec<(String, Vector3<f64>)> {
             out.push((noun.to_string(), j.handle_at(q)));
         }
     }
-    let mut seen = std::collections::BTreeSet::new();
-    out.retain(|(n, _)| seen.insert(n.clone()));
-    out
+    unique_names(out)
 }
 
 /// Pixel of world point `p` in a head image `size` pixels square (OpenCV pinhole, the renderer's

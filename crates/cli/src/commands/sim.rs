@@ -24,24 +24,26 @@ pub fn run(cmd: SimCommand) -> anyhow::Result<ExitCode> {
 }
 
 fn vl_cmd(a: VlArgs) -> anyhow::Result<ExitCode> {
-    let tasks = TaskKind::parse_list(&a.tasks.join(",")).context("--tasks")?;
+    let r = &a.runs;
+    let tasks = TaskKind::parse_list(&r.tasks.join(",")).context("--tasks")?;
     let opts = VlOptions {
         stride: a.stride,
         all_views: a.all_views,
         spatial: a.spatial,
     };
     // The same image size as `sim collect`: the loader letterboxes both to the preset's size.
-    let samples = generate_with(&tasks, a.episodes, a.seed, &a.out, SIM_S_SIZE, opts)
-        .with_context(|| format!("writing vision-language data into {}", a.out.display()))?;
+    let samples = generate_with(&tasks, r.episodes, r.seed, &r.out, SIM_S_SIZE, opts)
+        .with_context(|| format!("writing vision-language data into {}", r.out.display()))?;
     println!(
         "{}",
-        serde_json::json!({"samples": samples.len(), "path": a.out.join("vl.json")})
+        serde_json::json!({"samples": samples.len(), "path": r.out.join("vl.json")})
     );
     Ok(ExitCode::SUCCESS)
 }
 
 fn collect_cmd(a: CollectArgs) -> anyhow::Result<ExitCode> {
-    let tasks = TaskKind::parse_list(&a.tasks.join(",")).context("--tasks")?;
+    let r = &a.runs;
+    let tasks = TaskKind::parse_list(&r.tasks.join(",")).context("--tasks")?;
     let embodiment = match a.embodiment {
         Embodiment::Robot => SimEmbodiment::Robot,
         Embodiment::HumanLab => SimEmbodiment::HumanLab,
@@ -50,9 +52,9 @@ fn collect_cmd(a: CollectArgs) -> anyhow::Result<ExitCode> {
     let cfg = CollectConfig {
         embodiment,
         tasks,
-        episodes: a.episodes,
-        seed: a.seed,
-        out: a.out.clone(),
+        episodes: r.episodes,
+        seed: r.seed,
+        out: r.out.clone(),
         image_size: SIM_S_SIZE,
         perturb: a.perturb.then_some(Perturb {
             max_translation: a.perturb_translation,
@@ -60,7 +62,7 @@ fn collect_cmd(a: CollectArgs) -> anyhow::Result<ExitCode> {
             ..Perturb::default()
         }),
     };
-    let summary = collect(&cfg).with_context(|| format!("collecting into {}", a.out.display()))?;
+    let summary = collect(&cfg).with_context(|| format!("collecting into {}", r.out.display()))?;
     println!("{}", serde_json::to_string(&summary)?);
     Ok(ExitCode::SUCCESS)
 }
