@@ -94,6 +94,35 @@ pub enum SimCommand {
     /// Vision-language question–answer pairs about states along expert runs (LLaVA JSON + PNG views),
     /// for a recipe's `[[vl]]` entries.
     Vl(VlArgs),
+    /// On-policy corrections (DAgger): a checkpoint drives training layouts, the scripted expert takes
+    /// over every few frames from the state the policy reached, and each takeover is recorded as an
+    /// episode of a LeRobot dataset (train on it beside the demonstrations).
+    Dagger(DaggerArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct DaggerArgs {
+    /// The policy checkpoint (or a training run folder: its newest checkpoint).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Runs: `--episodes` training layouts per task from `--seed` on (those of `sim collect --seed`).
+    #[command(flatten)]
+    pub runs: SimRuns,
+    /// The expert takes over at frames N, 2N, … of the policy's run, one recorded episode each.
+    #[arg(long, default_value_t = 4)]
+    pub every: usize,
+    /// Frames recorded from each takeover on (0: to the end of the plan).
+    #[arg(long, default_value_t = 20)]
+    pub window: usize,
+    /// Frames over which the expert's offset from its plan decays to zero.
+    #[arg(long, default_value_t = 10)]
+    pub recovery_frames: usize,
+    /// Steps of each chunk the policy executes before it is queried again (as `eval --execute-steps`).
+    #[arg(long, default_value_t = 8)]
+    pub execute_steps: usize,
+    /// Seeds the policy's own randomness (as `eval --seed`).
+    #[arg(long, default_value_t = 0)]
+    pub policy_seed: u64,
 }
 
 /// Which expert runs a `sim` command records: tasks, runs per task, the first layout seed, the output folder.

@@ -133,4 +133,23 @@ fn a_tiny_policy_fits_its_demonstrations_and_a_shuffled_control_does_not() {
         .arg(dir.join("eval")));
     let report: serde_json::Value = serde_json::from_str(text.lines().last().unwrap_or_default()).unwrap();
     assert_eq!(report["trials"].as_array().map(Vec::len), Some(1), "{report}");
+
+    // DAgger takeovers of the fitted policy on its training layout: a dataset of the expert's
+    // corrections, one episode per successful takeover (every 30 frames of a plan of about 120).
+    let text = ok(bin()
+        .args(["sim", "dagger", "--tasks", "close_microwave", "--episodes", "1"])
+        .args(["--every", "30", "--window", "8", "--checkpoint"])
+        .arg(dir.join("fit"))
+        .arg("--out")
+        .arg(dir.join("dagger")));
+    let summary: Value = serde_json::from_str(text.lines().last().unwrap_or_default()).unwrap();
+    let episodes = summary["episodes"].as_u64().unwrap();
+    let tried =
+        episodes + summary["skipped"].as_u64().unwrap() + summary["solved_by_policy"].as_u64().unwrap();
+    assert!((1..=4).contains(&tried), "{summary}");
+    let info: Value =
+        serde_json::from_str(&ok(bin().args(["dataset", "info"]).arg(dir.join("dagger")))).unwrap();
+    assert_eq!(info["episodes"].as_u64(), Some(episodes), "{info}");
+    assert_eq!(info["source_kind"], "robot", "{info}");
+    assert!(info["frames"].as_u64().unwrap() <= 8 * episodes, "{info}");
 }

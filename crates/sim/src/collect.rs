@@ -129,23 +129,7 @@ pub fn record_episode_with(
     // Frames before the push are run but not recorded.
     let first = push.map_or(0, |p| p.onset);
 
-    let mut ep = Episode::new(source_kind(embodiment), FRAME_HZ, setup.instruction.clone());
-    let k = intrinsics(HEAD_FOVY_DEG, w, h);
-    // Intrinsics describe images; a pose-only episode has none.
-    if renderer.is_some() {
-        ep.head_intrinsics = Some(Intrinsics {
-            fx: k[0],
-            fy: k[1],
-            cx: k[2],
-            cy: k[3],
-            width: w,
-            height: h,
-        });
-    }
-    let mut gripper = Vec::with_capacity(plan.len() + 1);
-    let mut views: [Vec<RgbImage>; 3] = Default::default();
-    let mut scores = Vec::with_capacity(plan.len() + 1);
-    let mut true_eef = Vec::with_capacity(plan.len() + 1);
+    let mut rec = Recorder::new(&setup, renderer.as_deref());
     let mut tracking = (0.0, 0.0);
     if human {
         // The hands start where a human would hold them for the gripper's rest pose.
@@ -188,50 +172,121 @@ pub fn record_episode_with(
         } else {
             eef
         };
-        ep.push_frame(
-            pose_row(&mujoco_to_opencv(&sim.head())),
-            pose_row(&observed[0]),
-            pose_row(&observed[1]),
-        );
-        let g = sim.grip();
-        gripper.push([g[0] as u8 as f32, g[1] as u8 as f32]);
-        scores.push(setup.score(&sim));
-        true_eef.push(eef);
-        if let Some(r) = renderer.as_deref_mut() {
-            sim.set_effectors_hidden(opts.hide_effectors);
-            if human {
-                sim.forward();
-                views[0].push(to_image(r.render(&mut sim, crate::render::View::Head)?));
-            } else {
-                let [a, b, c] = r.render_all(&mut sim)?;
-                views[0].push(to_image(a));
-                views[1].push(to_image(b));
-                views[2].push(to_image(c));
-            }
-            sim.set_effectors_hidden(false);
-        }
-    }
-    if embodiment != Embodiment::HumanWild {
-        ep.gripper = Some(gripper);
-    }
-    for (view, frames) in bridgevla_data::episode::View::ALL.into_iter().zip(views) {
-        if !frames.is_empty() {
-            ep.cameras
-                .set(view, Some(FrameSource::Decoded(Arc::from(frames))));
-        }
+        rec.record(
+            &mut sim,
+            &setup,
+            observed,
+            renderer.as_deref_mut(),
+            opts.hide_effectors,
+        )?;
     }
     let success = setup.success(&sim);
+    let (episode, scores, true_eef) = rec.finish();
     let progress = scores.iter().cloned().fold(0.0, f64::max);
     Ok(Recorded {
         task,
         seed,
-        episode: ep,
+        episode,
         success,
         progress,
         scores,
         true_eef,
         tracking_error: tracking,
     })
+}
+
+/// Appends the frames of a run to an episode as SPEC §7 stores them: head pose, wrist (effector) poses,
+/// gripper, and the views when rendering; also the progress score and the true effector poses per frame.
+pub(crate) struct Recorder {
+    ep: Episode,
+    embodiment: Embodiment,
+    gripper: Vec<[f32; 2]>,
+    views: [Vec<RgbImage>; 3],
+    scores: Vec<f64>,
+    true_eef: Vec<[Isometry3<f64>; 2]>,
+}
+
+impl Recorder {
+    /// An empty episode of `setup`'s task; views are recorded at `renderer`'s size if one is given.
+    pub(crate) fn new(setup: &Setup, renderer: Option<&Renderer>) -> Self {
+        let embodiment = setup.layout.embodiment;
+        let mut ep = Episode::new(source_kind(embodiment), FRAME_HZ, setup.instruction.clone());
+        // Intrinsics describe images; a pose-only episode has none.
+        if let Some(r) = renderer {
+            let (w, h) = r.size();
+            let k = intrinsics(HEAD_FOVY_DEG, w, h);
+            ep.head_intrinsics = Some(Intrinsics {
+                fx: k[0],
+                fy: k[1],
+                cx: k[2],
+                cy: k[3],
+                width: w,
+                height: h,
+            });
+        }
+        Self {
+            ep,
+            embodiment,
+            gripper: Vec::new(),
+            views: Default::default(),
+            scores: Vec::new(),
+            true_eef: Vec::new(),
+        }
+    }
+
+    /// Records the current state of `sim`, with `observed` as the stored wrist poses (the reached poses
+    /// for the robot, an estimator's for humans); `hide_effectors` renders the views without them.
+    pub(crate) fn record(
+        &mut self,
+        sim: &mut Sim,
+        setup: &Setup,
+        observed: [Isometry3<f64>; 2],
+        renderer: Option<&mut Renderer>,
+        hide_effectors: bool,
+    ) -> Result<()> {
+        self.ep.push_frame(
+            pose_row(&mujoco_to_opencv(&sim.head())),
+            pose_row(&observed[0]),
+            pose_row(&observed[1]),
+        );
+        let g = sim.grip();
+        self.gripper.push([g[0] as u8 as f32, g[1] as u8 as f32]);
+        self.scores.push(setup.score(sim));
+        self.true_eef.push(sim.eef_poses());
+        if let Some(r) = renderer {
+            sim.set_effectors_hidden(hide_effectors);
+            if self.embodiment.is_human() {
+                sim.forward();
+                self.views[0].push(to_image(r.render(sim, crate::render::View::Head)?));
+            } else {
+                let [a, b, c] = r.render_all(sim)?;
+                self.views[0].push(to_image(a));
+                self.views[1].push(to_image(b));
+                self.views[2].push(to_image(c));
+            }
+            sim.set_effectors_hidden(false);
+        }
+        Ok(())
+    }
+
+    pub(crate) fn len(&self) -> usize {
+        self.ep.len()
+    }
+
+    /// The episode, the score after each recorded frame, and the true effector poses.
+    pub(crate) fn finish(mut self) -> (Episode, Vec<f64>, Vec<[Isometry3<f64>; 2]>) {
+        if self.embodiment != Embodiment::HumanWild {
+            self.ep.gripper = Some(self.gripper);
+        }
+        for (view, frames) in bridgevla_data::episode::View::ALL.into_iter().zip(self.views) {
+            if !frames.is_empty() {
+                self.ep
+                    .cameras
+                    .set(view, Some(FrameSource::Decoded(Arc::from(frames))));
+            }
+        }
+        (self.ep, self.scores, self.true_eef)
+    }
 }
 
 /// Settings of `bridgevla sim collect`.

@@ -27,7 +27,7 @@ use crate::geom::mujoco_to_opencv;
 use crate::interval::wilson_ci95;
 use crate::media::{montage, write_png};
 use crate::physics::Sim;
-use crate::policy::{EpisodeContext, Observation, Policy};
+use crate::policy::{ActionChunk, EpisodeContext, Observation, Policy};
 use crate::render::{Renderer, Rgb};
 use crate::scene::Embodiment;
 use crate::tasks::{Group, LayoutMode, Setup, TaskKind};
@@ -169,6 +169,64 @@ fn summarize(name: &str, group: &str, rows: &[&TrialResult]) -> Result<Summary> 
     })
 }
 
+/// The seed of a policy's own randomness in trial `index` of `task`.
+pub(crate) fn policy_seed(seed: u64, task: TaskKind, index: usize) -> u64 {
+    seed.wrapping_mul(1_000_003)
+        .wrapping_add((task as u64) << 20 | index as u64)
+}
+
+/// One query of a policy in closed loop: what it observed, and its chunk as executable world-frame targets.
+pub(crate) struct Query {
+    pub eef: [Pose; 2],
+    pub gripper: [f64; 2],
+    pub frame: usize,
+    pub chunk: ActionChunk,
+    /// Step i: the targets `W[t]·a_i` of frame `frame + 1 + i`.
+    pub targets: Vec<[Pose; 2]>,
+    /// Step i: the raw gripper outputs (thresholded at 0.5 when executed).
+    pub grips: Vec<[f64; 2]>,
+}
+
+/// Shows `policy` the current state of `sim` (rendered views if it needs them) and turns its chunk into
+/// targets.
+pub(crate) fn query(
+    sim: &mut Sim,
+    setup: &Setup,
+    policy: &mut dyn Policy,
+    renderer: Option<&mut Renderer>,
+) -> Result<Query> {
+    let images = match renderer {
+        Some(r) if policy.needs_images() => r.render_all(sim)?,
+        _ => [Rgb::black(0, 0), Rgb::black(0, 0), Rgb::black(0, 0)],
+    };
+    let eef = sim.eef_poses().map(Pose::from_isometry);
+    let g = sim.grip();
+    let obs = Observation {
+        images: &images,
+        instruction: &setup.instruction,
+        eef,
+        gripper: [g[0] as u8 as f64, g[1] as u8 as f64],
+        head: Pose::from_isometry(mujoco_to_opencv(&sim.head())),
+        frame: sim.frame_index(),
+    };
+    let chunk = policy.act(&obs)?;
+    let k = chunk.horizon()?;
+    let targets = execute_eef6d([&eef[0], &eef[1]], &chunk.eef6d).map_err(|e| SimError::Policy {
+        message: e.to_string(),
+    })?;
+    let grips = (0..k)
+        .map(|i| [chunk.gripper[2 * i], chunk.gripper[2 * i + 1]])
+        .collect();
+    Ok(Query {
+        eef,
+        gripper: obs.gripper,
+        frame: obs.frame,
+        chunk,
+        targets,
+        grips,
+    })
+}
+
 /// Runs one trial; returns its result and, when `strip` is set, head frames for a strip.
 fn trial(
     task: TaskKind,
@@ -189,13 +247,9 @@ fn trial(
     if want_images && renderer.is_none() {
         *renderer = Some(Renderer::new(&sim, size, size)?);
     }
-    let seed = cfg
-        .seed
-        .wrapping_mul(1_000_003)
-        .wrapping_add((task as u64) << 20 | index as u64);
     policy.reset(&EpisodeContext {
         instruction: &setup.instruction,
-        seed,
+        seed: policy_seed(cfg.seed, task, index),
         setup: &setup,
         sim: &sim,
     })?;
@@ -203,37 +257,23 @@ fn trial(
     let mut strip = Vec::new();
     let mut video = Vec::new();
     let mut trace = Vec::new();
-    let blank = [Rgb::black(0, 0), Rgb::black(0, 0), Rgb::black(0, 0)];
     let max = task.max_frames();
     let mut ensemble = cfg.ensemble.map(TemporalEnsemble::new);
     while sim.frame_index() < max && !setup.success(&sim) {
-        let images = match renderer.as_mut() {
-            Some(r) if policy.needs_images() => r.render_all(&mut sim)?,
-            _ => blank.clone(),
-        };
-        let eef = sim.eef_poses().map(Pose::from_isometry);
-        let g = sim.grip();
-        let obs = Observation {
-            images: &images,
-            instruction: &setup.instruction,
+        let Query {
             eef,
-            gripper: [g[0] as u8 as f64, g[1] as u8 as f64],
-            head: Pose::from_isometry(mujoco_to_opencv(&sim.head())),
-            frame: sim.frame_index(),
-        };
-        let chunk = policy.act(&obs)?;
-        let k = chunk.horizon()?;
-        let targets = execute_eef6d([&eef[0], &eef[1]], &chunk.eef6d).map_err(|e| SimError::Policy {
-            message: e.to_string(),
-        })?;
-        let grips: Vec<[f64; 2]> = (0..k)
-            .map(|i| [chunk.gripper[2 * i], chunk.gripper[2 * i + 1]])
-            .collect();
-        // The chunk's step i is the target of frame `obs.frame + 1 + i`.
+            gripper,
+            frame,
+            chunk,
+            targets,
+            grips,
+        } = query(&mut sim, &setup, policy, renderer.as_mut())?;
+        let k = targets.len();
+        // The chunk's step i is the target of frame `frame + 1 + i`.
         let plan: Vec<([Pose; 2], [f64; 2])> = match ensemble.as_mut() {
             Some(ens) => {
-                ens.add_chunk(obs.frame + 1, &targets, &grips);
-                ens.take(obs.frame + 1).into_iter().collect()
+                ens.add_chunk(frame + 1, &targets, &grips);
+                ens.take(frame + 1).into_iter().collect()
             }
             None => targets
                 .iter()
@@ -274,9 +314,9 @@ fn trial(
         }
         if cfg.traces.is_some() {
             trace.push(serde_json::json!({
-                "frame": obs.frame,
+                "frame": frame,
                 "eef": [eef[0].to_xyz_quat(), eef[1].to_xyz_quat()],
-                "gripper_state": obs.gripper,
+                "gripper_state": gripper,
                 "eef6d": chunk.eef6d,
                 "gripper": chunk.gripper,
                 "executed": executed,

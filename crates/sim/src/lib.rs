@@ -13,6 +13,7 @@
 //! - [`embodiment`] — the human embodiment: hand rotations, estimator noise, a moving head.
 //! - [`collect`] — expert episodes into the data layer's episodes / LeRobot datasets; [`perturb`] pushes a
 //!   robot expert off its plan once and records its recovery (DART-style demonstrations).
+//! - [`dagger`] — on-policy corrections: a policy drives, the expert takes over and is recorded (DAgger).
 //! - [`policy`] and [`eval`] — the closed-loop `Policy` trait, chunked execution with replanning, results
 //!   per task and group as JSON and Markdown, each success rate with its 95 % Wilson interval
 //!   ([`interval`]); every trial on its own held-out layout ([`tasks::LayoutMode::Heldout`]) or on the
@@ -33,6 +34,7 @@
 pub mod arm;
 pub mod bench;
 pub mod collect;
+pub mod dagger;
 pub mod embodiment;
 pub mod error;
 pub mod eval;

@@ -6,7 +6,9 @@ use std::process::ExitCode;
 use anyhow::Context;
 use bridgevla_model::policy::InpaintMask;
 use bridgevla_pipeline::CheckpointPolicy;
+use bridgevla_pipeline::progress::{Phase, train_bar};
 use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE, collect};
+use bridgevla_sim::dagger::{DaggerConfig, collect_dagger};
 use bridgevla_sim::eval::{EvalConfig, Protocol, evaluate};
 use bridgevla_sim::perturb::Perturb;
 use bridgevla_sim::policy::{ExpertPolicy, Policy};
@@ -14,13 +16,47 @@ use bridgevla_sim::scene::Embodiment as SimEmbodiment;
 use bridgevla_sim::tasks::TaskKind;
 use bridgevla_sim::vl::{VlOptions, generate_with};
 
-use crate::args::{CollectArgs, Embodiment, EvalArgs, EvalInpaint, EvalProtocol, SimCommand, VlArgs};
+use crate::args::{
+    CollectArgs, DaggerArgs, Embodiment, EvalArgs, EvalInpaint, EvalProtocol, SimCommand, VlArgs,
+};
 
 pub fn run(cmd: SimCommand) -> anyhow::Result<ExitCode> {
     match cmd {
         SimCommand::Collect(a) => collect_cmd(a),
         SimCommand::Vl(a) => vl_cmd(a),
+        SimCommand::Dagger(a) => dagger_cmd(a),
     }
+}
+
+fn dagger_cmd(a: DaggerArgs) -> anyhow::Result<ExitCode> {
+    let r = &a.runs;
+    let cfg = DaggerConfig {
+        tasks: TaskKind::parse_list(&r.tasks.join(",")).context("--tasks")?,
+        layouts: r.episodes,
+        seed: r.seed,
+        every: a.every,
+        window: a.window,
+        recovery_frames: a.recovery_frames,
+        execute_steps: a.execute_steps,
+        image_size: SIM_S_SIZE,
+        policy_seed: a.policy_seed,
+        out: r.out.clone(),
+    };
+    let mut policy = CheckpointPolicy::load(&a.checkpoint, "policy")?;
+    let phase = Phase::bar("sim dagger", train_bar("sim dagger"));
+    let summary = collect_dagger(&cfg, &mut policy, &mut |done, total, s| {
+        let bar = phase.progress();
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+        bar.set_message(format!(
+            "layouts · {} takeovers kept, {} failed",
+            s.episodes, s.skipped
+        ));
+    })
+    .with_context(|| format!("collecting takeovers into {}", r.out.display()))?;
+    phase.finish_and_clear();
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(ExitCode::SUCCESS)
 }
 
 fn vl_cmd(a: VlArgs) -> anyhow::Result<ExitCode> {

@@ -1,0 +1,133 @@
+//! On-policy takeovers (`bridgevla sim dagger`): driven by the expert itself, every takeover continues
+//! the demonstration exactly; driven by a policy that moves half as far as it should, the takeovers
+//! start off the demonstration and the recorded expert brings the arms back onto it.
+
+use bridgevla_data::lerobot::reader::LeRobotDataset;
+use bridgevla_sim::collect::record_episode;
+use bridgevla_sim::dagger::{DaggerConfig, collect_dagger};
+use bridgevla_sim::policy::{ActionChunk, EpisodeContext, ExpertPolicy, Observation, Policy};
+use bridgevla_sim::scene::Embodiment;
+use bridgevla_sim::tasks::TaskKind;
+use nalgebra::Vector3;
+
+const TASK: TaskKind = TaskKind::OpenDrawer;
+const SEED: u64 = 0;
+
+fn config(out: std::path::PathBuf, window: usize) -> DaggerConfig {
+    DaggerConfig {
+        tasks: vec![TASK],
+        layouts: 1,
+        seed: SEED,
+        every: 12,
+        window,
+        recovery_frames: 10,
+        execute_steps: 4,
+        image_size: 16,
+        policy_seed: 0,
+        out,
+    }
+}
+
+/// The expert's chunks with every translation halved: it lags further behind its plan each chunk.
+struct HalfSteps(ExpertPolicy);
+
+impl Policy for HalfSteps {
+    fn name(&self) -> String {
+        "half steps".into()
+    }
+    fn needs_images(&self) -> bool {
+        false
+    }
+    fn reset(&mut self, ctx: &EpisodeContext<'_>) -> bridgevla_sim::Result<()> {
+        self.0.reset(ctx)
+    }
+    fn act(&mut self, obs: &Observation<'_>) -> bridgevla_sim::Result<ActionChunk> {
+        let mut c = self.0.act(obs)?;
+        for row in c.eef6d.chunks_mut(6) {
+            row[..3].iter_mut().for_each(|v| *v *= 0.5);
+        }
+        Ok(c)
+    }
+}
+
+/// Left and right wrist positions of every frame of episode `i`.
+fn positions(ds: &LeRobotDataset, i: usize) -> Vec<[Vector3<f64>; 2]> {
+    let ep = ds.read_episode(i, false).unwrap();
+    let p = |r: &[f32; 7]| Vector3::new(r[0] as f64, r[1] as f64, r[2] as f64);
+    ep.left_wrist
+        .iter()
+        .zip(&ep.right_wrist)
+        .map(|(l, r)| [p(l), p(r)])
+        .collect()
+}
+
+/// The demonstration of the same layout, and the distance from `x` to its nearest frame.
+fn demo() -> Vec<[Vector3<f64>; 2]> {
+    let rec = record_episode(TASK, Embodiment::Robot, SEED, None).unwrap();
+    assert!(rec.success);
+    rec.true_eef
+        .iter()
+        .map(|e| [e[0].translation.vector, e[1].translation.vector])
+        .collect()
+}
+
+fn off_demo(demo: &[[Vector3<f64>; 2]], x: &[Vector3<f64>; 2]) -> (f64, usize) {
+    demo.iter()
+        .enumerate()
+        .map(|(j, d)| ((d[0] - x[0]).norm() + (d[1] - x[1]).norm(), j))
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .unwrap()
+}
+
+#[test]
+fn takeovers_of_the_expert_itself_continue_its_demonstration() {
+    let dir = tempfile::tempdir().unwrap();
+    let demo = demo();
+    let mut policy = ExpertPolicy::new(4);
+    let s = collect_dagger(&config(dir.path().join("d"), 0), &mut policy, &mut |_, _, _| {}).unwrap();
+    // Every takeover succeeds, up to the frame where the expert has solved the task on its own.
+    assert_eq!(s.skipped, 0, "{s:?}");
+    assert!(s.episodes >= 2 && s.solved_by_policy <= 1, "{s:?}");
+    assert!(s.mean_offset < 1e-4, "{s:?}");
+    let ds = LeRobotDataset::open(dir.path().join("d")).unwrap();
+    for i in 0..ds.len() {
+        let ep = positions(&ds, i);
+        // Recorded to the end: the rest of the demonstration, frame for frame.
+        assert!(ep.len() < demo.len(), "episode {i}");
+        let j0 = demo.len() - ep.len();
+        for (j, x) in ep.iter().enumerate() {
+            let d = (demo[j0 + j][0] - x[0]).norm() + (demo[j0 + j][1] - x[1]).norm();
+            assert!(d < 1e-4, "episode {i} frame {j}: {d} m off");
+        }
+    }
+}
+
+#[test]
+fn takeovers_of_a_lagging_policy_record_the_way_back_to_the_demonstration() {
+    let dir = tempfile::tempdir().unwrap();
+    let demo = demo();
+    let mut policy = HalfSteps(ExpertPolicy::new(4));
+    let s = collect_dagger(&config(dir.path().join("d"), 16), &mut policy, &mut |_, _, _| {}).unwrap();
+    assert!(s.episodes >= 2, "{s:?}");
+    assert!(s.mean_offset > 0.01, "the policy should be off the plan: {s:?}");
+    let ds = LeRobotDataset::open(dir.path().join("d")).unwrap();
+    let mut starts_off = 0;
+    for i in 0..ds.len() {
+        let ep = positions(&ds, i);
+        assert_eq!(ep.len(), 16, "episode {i}: the window");
+        if off_demo(&demo, &ep[0]).0 > 0.005 {
+            starts_off += 1;
+        }
+        // The offset has decayed after 10 frames: the arms are back on the demonstration.
+        let (d, _) = off_demo(&demo, &ep[10]);
+        assert!(
+            d < 2e-3,
+            "episode {i}: {d} m off the demonstration after the recovery"
+        );
+    }
+    assert!(
+        starts_off >= 2,
+        "{starts_off} of {} takeovers started off the demonstration",
+        ds.len()
+    );
+}
