@@ -382,7 +382,7 @@ pub fn collect(cfg: &CollectConfig) -> Result<CollectSummary> {
     })
 }
 
-fn write_err(path: &Path) -> impl Fn(bridgevla_data::DataError) -> SimError + '_ {
+pub(crate) fn write_err(path: &Path) -> impl Fn(bridgevla_data::DataError) -> SimError + '_ {
     move |e| SimError::Write {
         path: path.to_path_buf(),
         message: e.to_string(),

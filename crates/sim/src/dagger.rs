@@ -21,7 +21,7 @@ use std::path::PathBuf;
 use bridgevla_data::lerobot::writer::{DatasetMeta, LeRobotWriter};
 use nalgebra::{Isometry3, Vector3};
 
-use crate::collect::{Recorder, source_kind};
+use crate::collect::{Recorder, source_kind, write_err};
 use crate::error::{Result, SimError};
 use crate::eval::{Query, policy_seed, query};
 use crate::perturb::Push;
@@ -234,12 +234,8 @@ pub fn collect_dagger(
         });
     }
     let started = std::time::Instant::now();
-    let write_err = |e: bridgevla_data::DataError| SimError::Write {
-        path: cfg.out.clone(),
-        message: e.to_string(),
-    };
     let meta = DatasetMeta::new(source_kind(Embodiment::Robot), FRAME_HZ);
-    let mut writer = LeRobotWriter::create(&cfg.out, &meta).map_err(write_err)?;
+    let mut writer = LeRobotWriter::create(&cfg.out, &meta).map_err(write_err(&cfg.out))?;
     let mut renderer: Option<Renderer> = None;
     let mut summary = DaggerSummary {
         out: cfg.out.clone(),
@@ -265,7 +261,7 @@ pub fn collect_dagger(
                     }
                     Takeover::Failed => summary.skipped += 1,
                     Takeover::Recorded { episode, offset } => {
-                        writer.write_episode(&episode).map_err(write_err)?;
+                        writer.write_episode(&episode).map_err(write_err(&cfg.out))?;
                         summary.episodes += 1;
                         summary.frames += episode.len();
                         offsets += offset;
@@ -276,7 +272,7 @@ pub fn collect_dagger(
             progress(done, total, &summary);
         }
     }
-    writer.finish().map_err(write_err)?;
+    writer.finish().map_err(write_err(&cfg.out))?;
     summary.mean_offset = offsets / summary.episodes.max(1) as f64;
     summary.seconds = started.elapsed().as_secs_f64();
     Ok(summary)
