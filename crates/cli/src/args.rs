@@ -62,9 +62,19 @@ pub struct QuickstartArgs {
     /// Output folder; a second run with the same folder resumes instead of starting over.
     #[arg(long, default_value = "out/quickstart")]
     pub out: PathBuf,
+    #[arg(long, value_enum, default_value = "quickstart")]
+    pub scale: QuickstartScale,
     /// A seconds-long pass over the whole pipeline on `tiny` (for tests).
     #[arg(long, hide = true)]
     pub smoke: bool,
+}
+
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum QuickstartScale {
+    /// `sim-s`, within 30 minutes on 2 CPU cores.
+    Quickstart,
+    /// `tiny` with more steps and two rounds of on-policy corrections of Stage III (about two hours).
+    Tiny,
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]

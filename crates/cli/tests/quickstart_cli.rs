@@ -1,6 +1,7 @@
 //! `bridgevla quickstart` end to end at its smoke scale (`tiny`, seconds): simulated data, Stage I → II → III
-//! and the pick-and-place baseline, closed-loop evaluation, `report.md` and `results.json` in SPEC §8's
-//! format; a second run with the same folder resumes instead of starting over.
+//! and the pick-and-place baseline, closed-loop evaluation, a round of on-policy corrections of Stage III,
+//! `report.md` and `results.json` in SPEC §8's format; a second run with the same folder resumes instead of
+//! starting over.
 
 use std::process::Command;
 
@@ -28,7 +29,12 @@ fn quickstart_runs_end_to_end_and_resumes() {
     let names: std::collections::BTreeSet<&str> = evals.iter().map(|e| e["name"].as_str().unwrap()).collect();
     assert_eq!(
         names.into_iter().collect::<Vec<_>>(),
-        ["pick_place_only", "stage2_cotrain", "stage3_fewshot"]
+        [
+            "pick_place_only",
+            "stage2_cotrain",
+            "stage3_fewshot",
+            "stage3_fewshot_dagger1"
+        ]
     );
     for e in evals {
         for key in [
@@ -79,11 +85,40 @@ fn quickstart_runs_end_to_end_and_resumes() {
     // The recipes in the folder are the committed ones: a user can rerun any stage from them.
     assert!(out.join("recipes/sim/stage2_cotrain.toml").exists());
 
+    // The DAgger round took over Stage III on the few-shot layouts, trained on from it with its takeovers,
+    // and is a rung of the ladder and a row of its own table.
+    let takeovers = out.join("data/sim/stage3_fewshot_takeovers1");
+    let summary: Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("data/sim/stage3_fewshot_takeovers1.done")).unwrap(),
+    )
+    .unwrap();
+    let kept = summary["episodes"].as_u64().unwrap();
+    assert!(kept + summary["skipped"].as_u64().unwrap() > 0, "{summary}");
+    assert!(takeovers.join("meta/info.json").exists());
+    let recipe = std::fs::read_to_string(out.join("runs/sim/stage3_fewshot_dagger1/recipe.toml")).unwrap();
+    assert!(
+        recipe.contains("runs/sim/stage3_fewshot\""),
+        "not trained on from Stage III:\n{recipe}"
+    );
+    assert_eq!(recipe.contains("stage3_fewshot_takeovers1"), kept > 0, "{recipe}");
+    let ladder = results["ladder"].as_array().unwrap();
+    assert!(
+        ladder
+            .iter()
+            .any(|r| r["rung"] == 3 && r["name"] == "stage3_fewshot_dagger1" && r["value"].is_number()),
+        "{ladder:?}"
+    );
+    assert!(
+        report.contains("On-policy corrections (DAgger) of Stage I + II + III"),
+        "{report}"
+    );
+
     // A second run resumes: nothing is collected, trained or evaluated again.
     let metrics = out.join("runs/sim/stage2_cotrain/metrics.jsonl");
     let before = std::fs::read(&metrics).unwrap();
     let log = quickstart(&out);
     assert!(!log.contains("collected "), "collected again:\n{log}");
+    assert!(!log.contains("took over "), "took over again:\n{log}");
     assert_eq!(std::fs::read(&metrics).unwrap(), before);
     let again: Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();

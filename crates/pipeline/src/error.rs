@@ -79,6 +79,14 @@ pub enum PlanError {
         run: String,
         need: &'static str,
     },
+    /// A `[[dagger]]` entry whose layouts are not a dataset of robot demos of the evaluation tasks, or
+    /// not collected at this scale.
+    #[error("{plan}: `dagger` of run `{run}`: {message}")]
+    BadDagger {
+        plan: String,
+        run: String,
+        message: String,
+    },
     /// A scale's `preset` is not a policy preset.
     #[error("{plan}: scale `{scale}`: unknown preset `{preset}` (known: tiny, sim-s, bridge-4b)")]
     UnknownPreset {
@@ -139,6 +147,9 @@ pub enum PipelineError {
         #[source]
         source: SimError,
     },
+    /// A DAgger round's run does not train on the demos whose layouts it takes over.
+    #[error("{run} takes over the layouts of `{layouts}`, but its recipe does not train on `{layouts}`")]
+    DaggerData { run: String, layouts: &'static str },
     /// The memorise rung replays the layout of its episode's first expert attempt, which must have been kept.
     #[error("the memorise episode's first expert attempt failed; its layout is not seed {seed}")]
     MemoriseLayout { seed: u64 },

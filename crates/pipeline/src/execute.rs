@@ -1,5 +1,6 @@
 //! Runs a [`Plan`] into an output folder ([`OutputFolder`]): writes the committed recipes, collects the
-//! data and pools its statistics, trains every run, evaluates the executable ones, projects the
+//! data and pools its statistics, trains every run, evaluates the executable ones, runs the rounds of
+//! on-policy corrections (each round's takeovers, training and evaluation), projects the
 //! alignment figure's runs, climbs the learning ladder, then writes `results.json` and `report.md`.
 //! Every phase that is already complete in the folder is skipped, so a second invocation resumes; the
 //! phases this invocation ran are timed ([`Timer`]) for the report's wall-time table.
@@ -11,6 +12,7 @@ use serde_json::json;
 
 use crate::alignment::align;
 use crate::collect::{collect_all, statistics};
+use crate::dagger;
 use crate::error::{PipelineError, Result};
 use crate::evaluate::{STRIPS_RUN, evaluate_run};
 use crate::folder::{self, OutputFolder};
@@ -54,6 +56,15 @@ impl Plan {
         let mut evaluations = Vec::new();
         let mut evaluated = Vec::new();
         for run in self.runs.iter().filter(|r| r.evaluate) {
+            let report = timer.time(format!("evaluate {}", run.name), || evaluate_run(&out, s, run))?;
+            evaluations.extend(report.evaluations(&run.name, run.stage.as_str()));
+            evaluated.push((run, report));
+        }
+        for round in &self.dagger {
+            let run = &round.run;
+            timer.time(format!("dagger {}", run.name), || {
+                dagger::run_round(&out, s, round)
+            })?;
             let report = timer.time(format!("evaluate {}", run.name), || evaluate_run(&out, s, run))?;
             evaluations.extend(report.evaluations(&run.name, run.stage.as_str()));
             evaluated.push((run, report));

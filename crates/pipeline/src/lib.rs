@@ -11,7 +11,8 @@
 //!   [`folder`] is complete, so a second invocation resumes.
 //! - The phases: [`collect`] (datasets, VL data, statistics), [`train`] (also [`train_recipe`], which
 //!   `bridgevla train` calls), [`evaluate`] (closed loop through [`CheckpointPolicy`], [`policy`]),
-//!   [`alignment`] (the paper's alignment figure), [`ladder`] (memorise, and the closed-loop rungs).
+//!   [`alignment`] (the paper's alignment figure), [`ladder`] (memorise, and the closed-loop rungs),
+//!   [`dagger`] (rounds of on-policy corrections of a run, each then evaluated).
 //! - [`report`] — `report.md` from the results: pure functions, over [`pooled`] success rates.
 //! - [`progress`] — bars on a terminal, a plain status line every 30 s off one.
 //!
@@ -24,6 +25,7 @@
 
 pub mod alignment;
 pub mod collect;
+pub mod dagger;
 pub mod error;
 pub mod evaluate;
 pub mod execute;

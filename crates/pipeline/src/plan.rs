@@ -145,6 +145,40 @@ pub struct Rung {
     pub what: String,
 }
 
+/// On-policy corrections of a run, as written: after its evaluation, the scale's `dagger_rounds` rounds
+/// each take over the latest policy's closed-loop runs on the training layouts of the dataset `layouts`
+/// (robot demos of the evaluation tasks: `robot_fewshot` or `robot_tasks`) and train on.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DaggerFile {
+    /// An evaluated run of the plan.
+    pub run: String,
+    /// A dataset of [`crate::collect::DATASETS`] holding robot demos of the evaluation tasks; the run's
+    /// recipe must train on it.
+    pub layouts: String,
+    /// The ladder rung the rounds' results are entered under.
+    pub rung: u8,
+}
+
+/// One round of on-policy corrections ([`crate::dagger`]): `run` is trained from `from` (the taken-over
+/// run, or the previous round) on the recipe's data plus the takeovers of rounds 1..=`round`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DaggerRound {
+    /// `<run>_dagger<round>`: the taken-over run's recipe, stage and evaluation, re-initialised from
+    /// `from`.
+    pub run: Run,
+    /// The run whose checkpoint this round takes over.
+    pub from: String,
+    pub round: usize,
+    /// The dataset whose training layouts are taken over (`data/sim/<name>`; the run trains on it).
+    pub layouts: &'static str,
+    /// Its first layout seed and its episodes per task: the takeovers replay those layouts.
+    pub layout_seed: u64,
+    pub layout_count: usize,
+    /// The takeover datasets (`data/sim/<name>`) of rounds 1..=round, this round's last.
+    pub takeovers: Vec<String>,
+}
+
 /// A plan file as written.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -156,6 +190,9 @@ pub struct PlanFile {
     /// Runs whose predicted wrist3d and eef6d are projected onto the head view (the alignment figure).
     pub alignment: Vec<String>,
     pub ladder: Vec<Rung>,
+    /// Runs that get on-policy corrections at scales with `dagger_rounds`.
+    #[serde(default)]
+    pub dagger: Vec<DaggerFile>,
     pub scales: BTreeMap<String, ScaleFile>,
 }
 
@@ -167,8 +204,11 @@ pub struct Plan {
     pub runs: Vec<Run>,
     pub comparisons: Vec<Comparison>,
     pub alignment: Vec<String>,
-    /// The learning ladder's closed-loop rungs (above memorise).
+    /// The learning ladder's closed-loop rungs (above memorise), each DAgger round's after its run's.
     pub ladder: Vec<Rung>,
+    /// The rounds of on-policy corrections, in order (each `[[dagger]]` entry's rounds in turn); each
+    /// round's run is evaluated and has a ladder rung, and each entry a comparison table.
+    pub dagger: Vec<DaggerRound>,
     /// The memorise rung's run ([`MEMORISE_RUN`]): `Some` when the scale has `memorise_steps`.
     pub memorise: Option<Run>,
 }
@@ -249,16 +289,114 @@ impl PlanFile {
             0 => None,
             _ => Some(lookup("memorise", MEMORISE_RUN)?.clone()),
         };
+        let (mut comparisons, mut ladder) = (self.comparisons, self.ladder);
+        let mut dagger = Vec::new();
+        for entry in &self.dagger {
+            let Some(base) = runs.iter().find(|r| r.name == entry.run && r.evaluate) else {
+                lookup("dagger", &entry.run)?;
+                return Err(not_in_plan("dagger", &entry.run, "evaluate"));
+            };
+            let rounds = dagger_rounds(file, &scale, base, entry)?;
+            if rounds.is_empty() {
+                continue;
+            }
+            comparisons.push(Comparison {
+                title: format!(
+                    "On-policy corrections (DAgger) of {}: the expert's takeovers of its own closed-loop runs on its \
+                     training layouts",
+                    base.label
+                ),
+                rows: std::iter::once(base.name.clone())
+                    .chain(rounds.iter().map(|r| r.run.name.clone()))
+                    .collect(),
+            });
+            for r in &rounds {
+                ladder.push(Rung {
+                    rung: entry.rung,
+                    run: r.run.name.clone(),
+                    what: format!(
+                        "{} after {} round{} of on-policy corrections (DAgger)",
+                        base.label,
+                        r.round,
+                        if r.round == 1 { "" } else { "s" }
+                    ),
+                });
+            }
+            dagger.extend(rounds);
+        }
         Ok(Plan {
             title: self.title,
             scale,
             runs,
-            comparisons: self.comparisons,
+            comparisons,
             alignment: self.alignment,
-            ladder: self.ladder,
+            ladder,
+            dagger,
             memorise,
         })
     }
+}
+
+/// The scale's rounds of `entry` over `base` (none when the scale has no `dagger_rounds`).
+fn dagger_rounds(
+    file: &str,
+    scale: &Scale,
+    base: &Run,
+    entry: &DaggerFile,
+) -> Result<Vec<DaggerRound>, PlanError> {
+    let bad = |message: String| PlanError::BadDagger {
+        plan: file.into(),
+        run: entry.run.clone(),
+        message,
+    };
+    let layouts = crate::collect::DATASETS
+        .into_iter()
+        .find(|d| d.name == entry.layouts)
+        .ok_or_else(|| {
+            bad(format!(
+                "`layouts` names `{}`, which is not a dataset",
+                entry.layouts
+            ))
+        })?;
+    if layouts.embodiment != bridgevla_sim::scene::Embodiment::Robot
+        || layouts.tasks != crate::collect::Tasks::Evaluation
+    {
+        return Err(bad(format!(
+            "`layouts` names `{}`, which holds no robot demos of the evaluation tasks",
+            layouts.name
+        )));
+    }
+    if scale.dagger_rounds == 0 {
+        return Ok(Vec::new());
+    }
+    if (layouts.episodes)(scale) == 0 {
+        return Err(bad(format!(
+            "scale `{}` collects no `{}` episodes to take over",
+            scale.name, layouts.name
+        )));
+    }
+    let mut rounds: Vec<DaggerRound> = Vec::new();
+    for round in 1..=scale.dagger_rounds {
+        let from = rounds.last().map_or(&base.name, |r| &r.run.name).clone();
+        let mut takeovers = rounds.last().map(|r| r.takeovers.clone()).unwrap_or_default();
+        takeovers.push(format!("{}_takeovers{round}", base.name));
+        rounds.push(DaggerRound {
+            run: Run {
+                name: format!("{}_dagger{round}", base.name),
+                init_from: Some(from.clone()),
+                label: format!("{} + DAgger ×{round}", base.label),
+                chain: format!("{} → DAgger ×{round}", base.chain),
+                ..base.clone()
+            },
+            from,
+            round,
+            layouts: layouts.name,
+            layout_seed: scale.seed + layouts.offset,
+            layout_count: (layouts.episodes)(scale),
+            takeovers,
+        });
+    }
+    Ok(rounds)
 }
 
 impl Plan {
@@ -296,6 +434,8 @@ mod tests {
         fewshot_episodes = 1
         robot_task_episodes = 0
         memorise_steps = 0
+        dagger_rounds = 0
+        dagger_steps = 0
         vl_episodes = 1
         steps = [2, 2, 2]
         batch_size = 2
@@ -337,7 +477,11 @@ mod tests {
                     .chain(plan.ladder.iter().map(|r| r.run.as_str()))
                     .chain(plan.memorise.iter().map(|r| r.name.as_str()));
                 for run in named {
-                    let run = catalogue.get(run).unwrap();
+                    // A DAgger round's run is its taken-over run's recipe under a name of its own.
+                    let round = plan.dagger.iter().find(|r| r.run.name == run).map(|r| &r.run);
+                    let run = round
+                        .or_else(|| catalogue.get(run))
+                        .unwrap_or_else(|| panic!("{name}: `{run}` is no run of the catalogue"));
                     assert!(
                         recipe(&run.recipe).is_some(),
                         "{name}: {} trains {}",
@@ -353,6 +497,7 @@ mod tests {
     fn the_commands_scales_exist() {
         for (plan, scale) in [
             ("quickstart", "quickstart"),
+            ("quickstart", "tiny"),
             ("quickstart", "smoke"),
             ("study", "small"),
             ("study", "full"),
@@ -400,7 +545,99 @@ mod tests {
         let e = Plan::embedded("quickstart", "small").unwrap_err();
         assert_eq!(
             e.to_string(),
-            "quickstart.toml has no scale `small` (known: quickstart, smoke)"
+            "quickstart.toml has no scale `small` (known: quickstart, smoke, tiny)"
+        );
+    }
+
+    #[test]
+    fn dagger_rounds_train_on_from_the_previous_round_and_join_the_ladder_and_the_tables() {
+        let plan = Plan::embedded("quickstart", "tiny").unwrap();
+        assert_eq!(plan.scale.dagger_rounds, 2);
+        let names: Vec<&str> = plan.dagger.iter().map(|r| r.run.name.as_str()).collect();
+        assert_eq!(names, ["stage3_fewshot_dagger1", "stage3_fewshot_dagger2"]);
+        let base = plan.run("stage3_fewshot").unwrap();
+        for (i, r) in plan.dagger.iter().enumerate() {
+            let from = if i == 0 {
+                "stage3_fewshot".to_string()
+            } else {
+                names[i - 1].to_string()
+            };
+            assert_eq!(r.from, from);
+            assert_eq!(r.run.init_from.as_deref(), Some(from.as_str()));
+            assert_eq!(
+                (&r.run.recipe, r.run.stage, r.run.evaluate),
+                (&base.recipe, base.stage, true)
+            );
+            assert_eq!(r.round, i + 1);
+            let takeovers: Vec<String> = (1..=i + 1)
+                .map(|q| format!("stage3_fewshot_takeovers{q}"))
+                .collect();
+            assert_eq!(r.takeovers, takeovers);
+            // The few-shot demos' layouts: the collection's seeds and episodes per task.
+            assert_eq!(
+                (r.layouts, r.layout_seed, r.layout_count),
+                ("robot_fewshot", 30_000, 10)
+            );
+            assert!(plan.ladder.iter().any(|g| g.rung == 3 && g.run == r.run.name));
+        }
+        let table = plan.comparisons.last().unwrap();
+        assert!(
+            table.title.starts_with("On-policy corrections (DAgger)"),
+            "{}",
+            table.title
+        );
+        assert_eq!(table.rows, ["stage3_fewshot", names[0], names[1]]);
+
+        // Without rounds at the scale, nothing is added.
+        let plain = Plan::embedded("quickstart", "quickstart").unwrap();
+        assert!(plain.dagger.is_empty());
+        assert!(plain.ladder.iter().all(|g| !g.run.contains("dagger")));
+        assert!(plain.comparisons.iter().all(|c| !c.title.contains("DAgger")));
+    }
+
+    #[test]
+    fn a_dagger_entry_must_take_over_an_evaluated_run_on_collected_robot_demos() {
+        let with_rounds = |head: &str| {
+            let scale = SCALE.replace("dagger_rounds = 0", "dagger_rounds = 1");
+            let text = format!("title = \"t\"\n{head}\n{scale}");
+            PlanFile::parse("p.toml", &text)?.into_plan("p.toml", &Catalogue::parse(RUNS).unwrap(), "s")
+        };
+        let head = |run: &str, layouts: &str| {
+            format!(
+                "runs = [\"stage1_human\", \"stage2_cotrain\", \"stage3_fewshot\"]\ncomparisons = []\nalignment = []\n\
+                 ladder = []\ndagger = [{{ run = \"{run}\", layouts = \"{layouts}\", rung = 3 }}]"
+            )
+        };
+        assert_eq!(
+            with_rounds(&head("stage3_fewshot", "robot_fewshot"))
+                .unwrap()
+                .dagger
+                .len(),
+            1
+        );
+        let e = with_rounds(&head("stage3_fewshot", "human_lab")).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "p.toml: `dagger` of run `stage3_fewshot`: `layouts` names `human_lab`, which holds no robot demos of the \
+             evaluation tasks"
+        );
+        let e = with_rounds(&head("stage3_fewshot", "robot_demos")).unwrap_err();
+        assert!(
+            e.to_string()
+                .ends_with("`layouts` names `robot_demos`, which is not a dataset"),
+            "{e}"
+        );
+        // The test scale collects no `robot_tasks` episodes (robot_task_episodes = 0).
+        let e = with_rounds(&head("stage3_fewshot", "robot_tasks")).unwrap_err();
+        assert!(
+            e.to_string()
+                .ends_with("scale `s` collects no `robot_tasks` episodes to take over"),
+            "{e}"
+        );
+        let e = with_rounds(&head("stage1_human", "robot_fewshot")).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "p.toml: `dagger` names run `stage1_human`, which the plan does not evaluate"
         );
     }
 

@@ -117,6 +117,16 @@ fn header(plan: &Plan) -> String {
         s.stage_steps[1],
         s.stage_steps[2],
     );
+    if !plan.dagger.is_empty() {
+        md += &format!(
+            "On-policy corrections (DAgger): {} round{} of {} steps each, taking over the policy's closed-loop runs on \
+             its training layouts every {} frames.\n\n",
+            s.dagger_rounds,
+            if s.dagger_rounds == 1 { "" } else { "s" },
+            s.dagger_steps,
+            crate::dagger::EVERY
+        );
+    }
     md += "Success rate and average progress in percent; `±` is the 95 % Wilson interval of the pooled \
            success over the evaluation tasks. Small scales only resolve large differences.\n\n";
     md

@@ -14,6 +14,8 @@
 //!        fewshot_episodes = 1
 //!        robot_task_episodes = 0
 //!        memorise_steps = 0
+//!        dagger_rounds = 0
+//!        dagger_steps = 0
 //!        vl_episodes = 1
 //!        steps = [2, 3, 4]
 //!        batch_size = 2
@@ -49,6 +51,10 @@ pub struct ScaleFile {
     pub fewshot_episodes: usize,
     pub robot_task_episodes: usize,
     pub memorise_steps: u64,
+    /// Rounds of on-policy corrections of each of the plan's `[[dagger]]` runs (0: none).
+    pub dagger_rounds: usize,
+    /// Optimizer steps of each such round.
+    pub dagger_steps: u64,
     pub vl_episodes: usize,
     /// Optimizer steps of Stage I, II and III runs.
     pub steps: [u64; 3],
@@ -80,6 +86,10 @@ pub struct Scale {
     pub robot_task_episodes: usize,
     /// Steps of the learning ladder's memorise rung (one robot episode of the first task; 0: no rung).
     pub memorise_steps: u64,
+    /// Rounds of on-policy corrections of each `[[dagger]]` run of the plan (0: none), and the optimizer
+    /// steps of each round.
+    pub dagger_rounds: usize,
+    pub dagger_steps: u64,
     pub vl_episodes: usize,
     /// Optimizer steps of Stage I, II and III runs ([`Scale::steps`]).
     pub stage_steps: [u64; 3],
@@ -138,6 +148,8 @@ impl ScaleFile {
             fewshot_episodes: self.fewshot_episodes,
             robot_task_episodes: self.robot_task_episodes,
             memorise_steps: self.memorise_steps,
+            dagger_rounds: self.dagger_rounds,
+            dagger_steps: self.dagger_steps,
             vl_episodes: self.vl_episodes,
             stage_steps: self.steps,
             batch_size: self.batch_size,

@@ -110,12 +110,28 @@ pub fn overrides(out: &OutputFolder, scale: &Scale, run: &Run, steps: u64, with_
 
 /// Trains `run` of a plan for `steps` (resuming what its folder holds); see [`overrides`].
 pub fn train_run(out: &OutputFolder, scale: &Scale, run: &Run, steps: u64, with_vl: bool) -> Result<()> {
+    train_loaded(run, run_recipe(out, scale, run, steps, with_vl)?)
+}
+
+/// The recipe `run` of a plan trains for `steps`: its committed recipe in the output folder with
+/// [`overrides`] set over it.
+pub fn run_recipe(
+    out: &OutputFolder,
+    scale: &Scale,
+    run: &Run,
+    steps: u64,
+    with_vl: bool,
+) -> Result<TrainRecipe> {
     let file = out.recipes().join(&run.recipe);
     let o = overrides(out, scale, run, steps, with_vl);
-    let recipe = TrainRecipe::load(&file, &o).map_err(|source| PipelineError::Recipe {
+    TrainRecipe::load(&file, &o).map_err(|source| PipelineError::Recipe {
         path: file.clone(),
         source: Box::new(source),
-    })?;
+    })
+}
+
+/// Trains `recipe` as `run` (resuming), once the run it starts from is trained.
+pub fn train_loaded(run: &Run, recipe: TrainRecipe) -> Result<()> {
     if let Some(init) = &recipe.init.checkpoint
         && !init.exists()
     {

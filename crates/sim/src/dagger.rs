@@ -53,7 +53,7 @@ pub struct DaggerConfig {
     pub out: PathBuf,
 }
 
-#[derive(Debug, Clone, Default, serde::Serialize)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct DaggerSummary {
     /// Takeover episodes written.
     pub episodes: usize,
