@@ -11,7 +11,8 @@
 //! follow from what the policy's views show, not from a clock it cannot see. A gripper closed on nothing
 //! counts as open, so the expert opens it and goes back for the grasp. The remaining offset
 //! between the effectors and that plan frame decays linearly to zero over `recovery_frames`
-//! ([`crate::perturb::Push`], the same correction as the recovery demonstrations).
+//! ([`crate::perturb::Push`], the same correction as the recovery demonstrations), or over more frames
+//! where the offset is larger than the plan's own top speed covers in that time ([`top_speed`]).
 //!
 //! A takeover counts only if the expert then succeeds; the others are skipped (the policy left the
 //! task in a state the plan cannot finish from, such as a pushed object).
@@ -42,7 +43,8 @@ pub struct DaggerConfig {
     pub every: usize,
     /// Frames recorded from each takeover on (0: to the end of the plan).
     pub window: usize,
-    /// Frames over which the offset from the plan decays.
+    /// Frames over which the offset from the plan decays (at least: a larger offset takes as many frames
+    /// as the plan's top speed needs to cover it).
     pub recovery_frames: usize,
     /// Steps of each chunk the policy executes before it is queried again.
     pub execute_steps: usize,
@@ -106,22 +108,53 @@ fn pose_distance(a: &Isometry3<f64>, b: &Isometry3<f64>) -> f64 {
     (a.translation.vector - b.translation.vector).norm() + 0.05 * a.rotation.angle_to(&b.rotation)
 }
 
-/// The push that moves plan frame `phase`'s poses onto `eef` and decays over `recovery_frames`.
+/// The plan's largest motion of either effector in one frame: (metres, radians).
+pub fn top_speed(plan: &Plan, start: &[Isometry3<f64>; 2]) -> (f64, f64) {
+    let mut prev = start;
+    let (mut dt, mut dr) = (0.0f64, 0.0f64);
+    for f in &plan.frames {
+        for (now, was) in f.pose.iter().zip(prev) {
+            dt = dt.max((now.translation.vector - was.translation.vector).norm());
+            dr = dr.max(now.rotation.angle_to(&was.rotation));
+        }
+        prev = &f.pose;
+    }
+    (dt, dr)
+}
+
+/// The push that moves plan frame `phase`'s poses onto `eef` and decays over `recovery_frames`, or
+/// longer where the offset is larger: the way back is never faster than `speed`, the plan's own top
+/// speed ([`top_speed`]). A policy far off its plan is thus brought back at the expert's pace, and the
+/// recorded chunks stay within the range of motion the demonstrations show.
 fn offset_push(
     plan_pose: &[Isometry3<f64>; 2],
     eef: &[Isometry3<f64>; 2],
     phase: usize,
     recovery_frames: usize,
+    speed: (f64, f64),
 ) -> Push {
     let arm = |s: usize| -> (Vector3<f64>, Vector3<f64>) {
         let dt = eef[s].translation.vector - plan_pose[s].translation.vector;
         let dr = (eef[s].rotation * plan_pose[s].rotation.inverse()).scaled_axis();
         (dt, dr)
     };
+    let offsets = [arm(0), arm(1)];
+    let frames = |offset: f64, top: f64| {
+        if top > 1e-9 {
+            (offset / top).ceil() as usize
+        } else {
+            0
+        }
+    };
+    let needed = offsets
+        .iter()
+        .map(|(dt, dr)| frames(dt.norm(), speed.0).max(frames(dr.norm(), speed.1)))
+        .max()
+        .unwrap_or(0);
     Push {
         onset: phase,
-        offsets: [arm(0), arm(1)],
-        recovery_frames,
+        offsets,
+        recovery_frames: recovery_frames.max(needed),
     }
 }
 
@@ -188,7 +221,8 @@ fn takeover(
         plan.frames[phase - 1].pose
     };
     let offset = (0..2).map(|s| pose_distance(&plan_pose[s], &eef[s])).sum();
-    let push = offset_push(&plan_pose, &eef, phase, cfg.recovery_frames);
+    let speed = top_speed(&plan, &start);
+    let push = offset_push(&plan_pose, &eef, phase, cfg.recovery_frames, speed);
     let mut rec = Recorder::new(&setup, Some(renderer));
     let recording = |rec: &Recorder| cfg.window == 0 || rec.len() < cfg.window;
     rec.record(&mut sim, &setup, eef, Some(renderer), false)?;
@@ -349,12 +383,55 @@ mod tests {
             ),
             plan_pose[1],
         ];
-        let push = offset_push(&plan_pose, &eef, 5, 10);
+        let push = offset_push(&plan_pose, &eef, 5, 10, (1.0, 1.0));
         // Weight 1 at the phase itself: the reached pose exactly.
         let p = push.apply(0, 5, &plan_pose[0]);
         assert!((p.translation.vector - eef[0].translation.vector).norm() < 1e-12);
         assert!(p.rotation.angle_to(&eef[0].rotation) < 1e-12);
         assert_eq!(push.apply(0, 15, &plan_pose[0]), plan_pose[0]);
         assert_eq!(push.apply(1, 6, &plan_pose[1]), plan_pose[1]);
+
+        // A plan that moves at most 5 mm and 0.01 rad a frame brings the offset back no faster.
+        let speed = (0.005, 0.01);
+        let slow = offset_push(&plan_pose, &eef, 5, 10, speed);
+        let dt = (eef[0].translation.vector - plan_pose[0].translation.vector).norm();
+        let dr = eef[0].rotation.angle_to(&plan_pose[0].rotation);
+        let frames = ((dt / speed.0).ceil() as usize).max((dr / speed.1).ceil() as usize);
+        assert!(frames > 10, "{frames}");
+        assert_eq!(slow.recovery_frames, frames);
+        for t in 5..5 + frames {
+            let (a, b) = (
+                slow.apply(0, t, &plan_pose[0]),
+                slow.apply(0, t + 1, &plan_pose[0]),
+            );
+            assert!((a.translation.vector - b.translation.vector).norm() <= speed.0 + 1e-12);
+            assert!(a.rotation.angle_to(&b.rotation) <= speed.1 + 1e-12);
+        }
+        assert_eq!(slow.apply(0, 5 + frames, &plan_pose[0]), plan_pose[0]);
+    }
+
+    #[test]
+    fn the_top_speed_is_the_plans_largest_step_of_either_arm() {
+        let start = at_x(0.0);
+        let step = |x: f64, yaw: f64, grip| PlanFrame {
+            pose: [
+                Isometry3::from_parts(
+                    nalgebra::Translation3::new(x, 0.2, 0.0),
+                    nalgebra::UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+                ),
+                start[1],
+            ],
+            grip,
+        };
+        let p = Plan {
+            frames: vec![
+                step(0.01, 0.0, [false; 2]),
+                step(0.04, 0.05, [false; 2]),
+                step(0.05, 0.05, [true, false]),
+            ],
+        };
+        let (dt, dr) = top_speed(&p, &start);
+        assert!((dt - 0.03).abs() < 1e-12, "{dt}");
+        assert!((dr - 0.05).abs() < 1e-12, "{dr}");
     }
 }

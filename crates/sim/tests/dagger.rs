@@ -1,6 +1,7 @@
 //! On-policy takeovers (`bridgevla sim dagger`): driven by the expert itself, every takeover continues
 //! the demonstration exactly; driven by a policy that moves half as far as it should, the takeovers
-//! start off the demonstration and the recorded expert brings the arms back onto it.
+//! start off the demonstration and the recorded expert brings the arms back onto it; driven by one that
+//! overshoots far off it, the way back is no faster than the demonstration moves.
 
 use bridgevla_data::lerobot::reader::LeRobotDataset;
 use bridgevla_sim::collect::record_episode;
@@ -45,6 +46,28 @@ impl Policy for HalfSteps {
         let mut c = self.0.act(obs)?;
         for row in c.eef6d.chunks_mut(6) {
             row[..3].iter_mut().for_each(|v| *v *= 0.5);
+        }
+        Ok(c)
+    }
+}
+
+/// The expert's chunks with every translation tripled: it overshoots its plan further each chunk.
+struct TripleSteps(ExpertPolicy);
+
+impl Policy for TripleSteps {
+    fn name(&self) -> String {
+        "triple steps".into()
+    }
+    fn needs_images(&self) -> bool {
+        false
+    }
+    fn reset(&mut self, ctx: &EpisodeContext<'_>) -> bridgevla_sim::Result<()> {
+        self.0.reset(ctx)
+    }
+    fn act(&mut self, obs: &Observation<'_>) -> bridgevla_sim::Result<ActionChunk> {
+        let mut c = self.0.act(obs)?;
+        for row in c.eef6d.chunks_mut(6) {
+            row[..3].iter_mut().for_each(|v| *v *= 3.0);
         }
         Ok(c)
     }
@@ -130,4 +153,41 @@ fn takeovers_of_a_lagging_policy_record_the_way_back_to_the_demonstration() {
         "{starts_off} of {} takeovers started off the demonstration",
         ds.len()
     );
+}
+
+/// The largest distance either wrist moves between two consecutive frames of `frames`.
+fn top_step(frames: &[[Vector3<f64>; 2]]) -> f64 {
+    frames
+        .windows(2)
+        .flat_map(|w| [(w[1][0] - w[0][0]).norm(), (w[1][1] - w[0][1]).norm()])
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn a_policy_far_off_its_plan_is_brought_back_at_the_experts_pace() {
+    let dir = tempfile::tempdir().unwrap();
+    let demo = demo();
+    let top = top_step(&demo);
+    let mut policy = TripleSteps(ExpertPolicy::new(4));
+    // Asked to come back within a single frame, the expert still takes as many as its own top speed needs.
+    let cfg = DaggerConfig {
+        recovery_frames: 1,
+        ..config(dir.path().join("d"), 0)
+    };
+    let s = collect_dagger(&cfg, &mut policy, &mut |_, _, _| {}).unwrap();
+    let ds = LeRobotDataset::open(dir.path().join("d")).unwrap();
+    let mut far = 0;
+    for i in 0..ds.len() {
+        let ep = positions(&ds, i);
+        if off_demo(&demo, &ep[0]).0 > 3.0 * top {
+            far += 1;
+        }
+        // The plan's motion plus the way back, each at most the plan's top speed (and the arms' tracking).
+        let step = top_step(&ep);
+        assert!(
+            step <= 2.0 * top + 2e-3,
+            "episode {i}: {step} m in one frame, the demonstration at most {top} m"
+        );
+    }
+    assert!(far >= 1, "no takeover started far off the demonstration: {s:?}");
 }
