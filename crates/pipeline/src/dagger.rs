@@ -13,7 +13,9 @@ use std::path::PathBuf;
 
 use bridgevla_data::recipe::DataEntry;
 use bridgevla_sim::dagger::{DaggerConfig, DaggerSummary, collect_dagger};
+use bridgevla_sim::error::SimError;
 use bridgevla_sim::eval::EvalConfig;
+use bridgevla_sim::policy::Policy;
 use bridgevla_train::recipe::TrainRecipe;
 
 use crate::error::{PipelineError, Result};
@@ -79,21 +81,12 @@ fn collect_takeovers(out: &OutputFolder, scale: &Scale, round: &DaggerRound) -> 
         out: path.clone(),
     };
     let mut policy = CheckpointPolicy::load(&out.run(&round.from), &round.from)?;
-    let phase = Phase::bar(&format!("dagger {name}"), train_bar(name));
-    let summary = collect_dagger(&cfg, &mut policy, &mut |done, total, s| {
-        let bar = phase.progress();
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-        bar.set_message(format!(
-            "layouts of {} · {} takeovers kept, {} failed",
-            round.from, s.episodes, s.skipped
-        ));
-    })
-    .map_err(|source| PipelineError::Collect {
-        path: path.clone(),
-        source,
+    let summary = collect_with_bar(&cfg, &mut policy, &format!("dagger {name}")).map_err(|source| {
+        PipelineError::Collect {
+            path: path.clone(),
+            source,
+        }
     })?;
-    phase.finish_and_clear();
     eprintln!(
         "took over {} on {} layouts: {} takeovers kept, {} failed, {} layouts solved by the policy",
         round.from,
@@ -104,6 +97,27 @@ fn collect_takeovers(out: &OutputFolder, scale: &Scale, round: &DaggerRound) -> 
     );
     let text = serde_json::to_string(&summary).map_err(PipelineError::json("encoding", &marker))?;
     folder::write(&marker, text)
+}
+
+/// [`collect_dagger`] with a bar of the layouts done (and its status line off a terminal), as phase
+/// `phase` (`bridgevla sim dagger` shows the same).
+pub fn collect_with_bar(
+    cfg: &DaggerConfig,
+    policy: &mut dyn Policy,
+    phase: &str,
+) -> Result<DaggerSummary, SimError> {
+    let phase = Phase::bar(phase, train_bar(phase));
+    let summary = collect_dagger(cfg, policy, &mut |done, total, s| {
+        let bar = phase.progress();
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+        bar.set_message(format!(
+            "layouts · {} takeovers kept, {} failed",
+            s.episodes, s.skipped
+        ));
+    })?;
+    phase.finish_and_clear();
+    Ok(summary)
 }
 
 /// Adds the takeover datasets `sets` to `recipe`'s data, sharing equally the weight of its entry for

@@ -29,45 +29,24 @@ fn config(out: std::path::PathBuf, window: usize) -> DaggerConfig {
     }
 }
 
-/// The expert's chunks with every translation halved: it lags further behind its plan each chunk.
-struct HalfSteps(ExpertPolicy);
+/// The expert's chunks with every translation scaled by `.0`: below 1 it lags further behind its plan each
+/// chunk, above 1 it overshoots further.
+struct ScaledSteps(f64, ExpertPolicy);
 
-impl Policy for HalfSteps {
+impl Policy for ScaledSteps {
     fn name(&self) -> String {
-        "half steps".into()
+        format!("steps × {}", self.0)
     }
     fn needs_images(&self) -> bool {
         false
     }
     fn reset(&mut self, ctx: &EpisodeContext<'_>) -> bridgevla_sim::Result<()> {
-        self.0.reset(ctx)
+        self.1.reset(ctx)
     }
     fn act(&mut self, obs: &Observation<'_>) -> bridgevla_sim::Result<ActionChunk> {
-        let mut c = self.0.act(obs)?;
+        let mut c = self.1.act(obs)?;
         for row in c.eef6d.chunks_mut(6) {
-            row[..3].iter_mut().for_each(|v| *v *= 0.5);
-        }
-        Ok(c)
-    }
-}
-
-/// The expert's chunks with every translation tripled: it overshoots its plan further each chunk.
-struct TripleSteps(ExpertPolicy);
-
-impl Policy for TripleSteps {
-    fn name(&self) -> String {
-        "triple steps".into()
-    }
-    fn needs_images(&self) -> bool {
-        false
-    }
-    fn reset(&mut self, ctx: &EpisodeContext<'_>) -> bridgevla_sim::Result<()> {
-        self.0.reset(ctx)
-    }
-    fn act(&mut self, obs: &Observation<'_>) -> bridgevla_sim::Result<ActionChunk> {
-        let mut c = self.0.act(obs)?;
-        for row in c.eef6d.chunks_mut(6) {
-            row[..3].iter_mut().for_each(|v| *v *= 3.0);
+            row[..3].iter_mut().for_each(|v| *v *= self.0);
         }
         Ok(c)
     }
@@ -129,7 +108,7 @@ fn takeovers_of_the_expert_itself_continue_its_demonstration() {
 fn takeovers_of_a_lagging_policy_record_the_way_back_to_the_demonstration() {
     let dir = tempfile::tempdir().unwrap();
     let demo = demo();
-    let mut policy = HalfSteps(ExpertPolicy::new(4));
+    let mut policy = ScaledSteps(0.5, ExpertPolicy::new(4));
     let s = collect_dagger(&config(dir.path().join("d"), 16), &mut policy, &mut |_, _, _| {}).unwrap();
     assert!(s.episodes >= 2, "{s:?}");
     assert!(s.mean_offset > 0.01, "the policy should be off the plan: {s:?}");
@@ -168,7 +147,7 @@ fn a_policy_far_off_its_plan_is_brought_back_at_the_experts_pace() {
     let dir = tempfile::tempdir().unwrap();
     let demo = demo();
     let top = top_step(&demo);
-    let mut policy = TripleSteps(ExpertPolicy::new(4));
+    let mut policy = ScaledSteps(3.0, ExpertPolicy::new(4));
     // Asked to come back within a single frame, the expert still takes as many as its own top speed needs.
     let cfg = DaggerConfig {
         recovery_frames: 1,

@@ -6,9 +6,9 @@ use std::process::ExitCode;
 use anyhow::Context;
 use bridgevla_model::policy::InpaintMask;
 use bridgevla_pipeline::CheckpointPolicy;
-use bridgevla_pipeline::progress::{Phase, train_bar};
+use bridgevla_pipeline::dagger::collect_with_bar;
 use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE, collect};
-use bridgevla_sim::dagger::{DaggerConfig, collect_dagger};
+use bridgevla_sim::dagger::DaggerConfig;
 use bridgevla_sim::eval::{EvalConfig, Protocol, evaluate};
 use bridgevla_sim::perturb::Perturb;
 use bridgevla_sim::policy::{ExpertPolicy, Policy};
@@ -43,18 +43,8 @@ fn dagger_cmd(a: DaggerArgs) -> anyhow::Result<ExitCode> {
         out: r.out.clone(),
     };
     let mut policy = CheckpointPolicy::load(&a.checkpoint, "policy")?;
-    let phase = Phase::bar("sim dagger", train_bar("sim dagger"));
-    let summary = collect_dagger(&cfg, &mut policy, &mut |done, total, s| {
-        let bar = phase.progress();
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-        bar.set_message(format!(
-            "layouts · {} takeovers kept, {} failed",
-            s.episodes, s.skipped
-        ));
-    })
-    .with_context(|| format!("collecting takeovers into {}", r.out.display()))?;
-    phase.finish_and_clear();
+    let summary = collect_with_bar(&cfg, &mut policy, "sim dagger")
+        .with_context(|| format!("collecting takeovers into {}", r.out.display()))?;
     println!("{}", serde_json::to_string(&summary)?);
     Ok(ExitCode::SUCCESS)
 }
