@@ -1,6 +1,6 @@
-//! `bridgevla quickstart [--out DIR] [--scale quickstart|tiny]` (the main job) and `bridgevla study --out DIR [--scale small|full]`:
-//! the committed plans `recipes/sim/plans/quickstart.toml` and `study.toml` at a scale, run by the
-//! pipeline library.
+//! `bridgevla quickstart [--out DIR] [--scale quickstart|tiny]` (the main job) and
+//! `bridgevla study --out DIR [--scale small|full]`: the committed plans
+//! `recipes/sim/plans/quickstart.toml` and `study.toml` at a scale, run by the pipeline library.
 
 use std::process::ExitCode;
 
