@@ -53,7 +53,7 @@ pub use component::{Component, ComponentSet};
 pub use ensemble::TemporalEnsemble;
 pub use error::{ActionError, Result};
 pub use execute::{execute_eef6d, reexpress_eef6d, wrist3d_positions};
-pub use normalize::{NormMode, NormStats, NormStatsFile, Normalization, Normalizer, StepStats};
+pub use normalize::{HOLD_SPAN, NormMode, NormStats, NormStatsFile, Normalization, Normalizer, StepStats};
 pub use pose::{ORTHONORMAL_TOLERANCE, Pose, PoseError};
 pub use resample::{Resampled, resample};
 pub use sketch::{QuantileSketch, RELATIVE_ACCURACY};

@@ -11,7 +11,10 @@
 //! `dim` values). The file's `"normalization"` says which set a checkpoint uses: `"pooled"` (the default,
 //! one set over every step) or `"per_step"` (step i of a chunk by step i's set; there a dimension that
 //! never varies at a step, such as the idle arm of a one-armed task, normalizes to 0 and comes back as its
-//! constant, instead of passing through in metres, where the model's error would become drift). Chunk steps are cumulative,
+//! constant, instead of passing through in metres, where the model's error would become drift). "Never
+//! varies" there means a q01..q99 span under [`HOLD_SPAN`] (0.1 mm or 0.1 mrad): the simulated idle arm's
+//! roll and pitch jitter by 2–13 µrad, and scaled up to [−1, 1] that jitter made a 5 mrad correction a target
+//! of ±1,000. Chunk steps are cumulative,
 //! so pooled quantiles are set by the last steps and the first, executed ones get a small share of the
 //! range; per-step statistics give every step the whole range.
 //!
@@ -42,6 +45,11 @@ use crate::component::Component;
 use crate::error::{ActionError, Result};
 
 const EPS: f64 = 1e-6;
+
+/// Per-step statistics hold a dimension at its constant when its q01..q99 span at that step is below this
+/// (metres or radians). It sits far from both sides of the simulated data: the idle arm's jitter spans at most
+/// 1.3e-5, the smallest moving dimension 0.02.
+pub const HOLD_SPAN: f64 = 1e-4;
 
 /// Statistics of one component, one entry per dimension.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -349,23 +357,34 @@ impl Normalizer {
     }
 
     /// One set's per-dimension maps under this normalizer's mode. A degenerate dimension passes through
-    /// (SPEC §3) for pooled statistics, and is held at its constant for per-step ones.
+    /// (SPEC §3) for pooled statistics; per-step ones hold a dimension that spans less than [`HOLD_SPAN`] (and
+    /// under z-score one whose σ is below 1e-6) at its constant.
     fn maps(&self, s: &NormStats, hold_constants: bool) -> Vec<Map> {
         (0..s.dim())
-            .map(|d| match self.mode {
-                NormMode::Quantile if s.q99[d] - s.q01[d] >= EPS => Map::Affine {
-                    offset: s.q01[d],
-                    scale: 2.0 / (s.q99[d] - s.q01[d] + EPS),
-                    shift: 1.0,
-                },
-                NormMode::Zscore if s.std[d] >= EPS => Map::Affine {
-                    offset: s.mean[d],
-                    scale: 1.0 / (s.std[d] + EPS),
-                    shift: 0.0,
-                },
-                NormMode::Quantile if hold_constants => Map::Constant(0.5 * (s.q01[d] + s.q99[d])),
-                NormMode::Zscore if hold_constants => Map::Constant(s.mean[d]),
-                _ => Map::IDENTITY,
+            .map(|d| {
+                let span = s.q99[d] - s.q01[d];
+                let degenerate = match self.mode {
+                    NormMode::Quantile => span < EPS,
+                    NormMode::Zscore => s.std[d] < EPS,
+                };
+                let constant = match self.mode {
+                    NormMode::Quantile => 0.5 * (s.q01[d] + s.q99[d]),
+                    NormMode::Zscore => s.mean[d],
+                };
+                match self.mode {
+                    _ if hold_constants && (degenerate || span < HOLD_SPAN) => Map::Constant(constant),
+                    _ if degenerate => Map::IDENTITY,
+                    NormMode::Quantile => Map::Affine {
+                        offset: s.q01[d],
+                        scale: 2.0 / (span + EPS),
+                        shift: 1.0,
+                    },
+                    NormMode::Zscore => Map::Affine {
+                        offset: s.mean[d],
+                        scale: 1.0 / (s.std[d] + EPS),
+                        shift: 0.0,
+                    },
+                }
             })
             .collect()
     }

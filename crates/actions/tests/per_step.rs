@@ -187,3 +187,61 @@ fn the_file_records_its_normalization_and_rejects_what_does_not_fit() {
     assert!(err.to_string().contains("wrist3d.per_step[2]"), "{err}");
     assert!("per_step".parse::<Normalization>().is_ok() && "per-step".parse::<Normalization>().is_err());
 }
+
+#[test]
+fn per_step_statistics_hold_a_dimension_that_only_jitters_at_its_constant() {
+    // Dimension 1 jitters by a few µ (an idle arm's roll in simulation), dimension 2 moves by a few mm:
+    // the first is held, the second still spans [−1, 1].
+    let k = 3;
+    let chunks: Vec<ActionChunk> = (0..60)
+        .map(|j| {
+            let jitter = 1e-5 * ((j % 5) as f64 - 2.0) / 2.0;
+            let small = 2e-3 * (j % 9) as f64 / 8.0;
+            ActionChunk {
+                horizon: k,
+                wrist3d: Some(
+                    (0..k)
+                        .flat_map(|i| [0.01 * (i + j % 4) as f64, jitter, small, 0.0, 0.0, 0.0])
+                        .collect(),
+                ),
+                eef6d: None,
+                gripper: None,
+                is_pad: vec![false; k],
+            }
+        })
+        .collect();
+    let mut acc = StatsAccumulator::default();
+    for c in &chunks {
+        acc.push_chunk(c).unwrap();
+    }
+    let file = acc.finish().with_normalization(Normalization::PerStep).unwrap();
+    let steps = file.get(Component::Wrist3d).unwrap().per_step.clone().unwrap();
+    for i in 0..k {
+        let span = steps.q99[i][1] - steps.q01[i][1];
+        assert!(
+            span > 1e-6 && span < bridgevla_actions::HOLD_SPAN,
+            "step {i}: span {span}"
+        );
+    }
+    let n = Normalizer::new(file, NormMode::Quantile);
+    // A 5 mrad correction of the jittering dimension (a takeover's label) normalizes to 0, not to ±1,000.
+    let mut x: Vec<f64> = (0..k)
+        .flat_map(|i| [0.01 * i as f64, 5e-3, 2e-3, 0.0, 0.0, 0.0])
+        .collect();
+    n.normalize(Component::Wrist3d, &mut x).unwrap();
+    for i in 0..k {
+        assert_eq!(x[i * 6 + 1], 0.0, "step {i}");
+        assert!((x[i * 6 + 2] - 1.0).abs() < 0.05, "step {i}: {}", x[i * 6 + 2]);
+    }
+    // Whatever the model says there, the jittering dimension comes back as its constant.
+    let mut y = vec![0.7; k * 6];
+    n.unnormalize(Component::Wrist3d, &mut y).unwrap();
+    for i in 0..k {
+        assert!(y[i * 6 + 1].abs() < 1e-5, "step {i}: {}", y[i * 6 + 1]);
+        assert!(
+            y[i * 6 + 2] > 1e-3 && y[i * 6 + 2] < 2.1e-3,
+            "step {i}: {}",
+            y[i * 6 + 2]
+        );
+    }
+}

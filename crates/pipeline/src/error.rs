@@ -102,10 +102,10 @@ pub enum PlanError {
         #[source]
         source: SimError,
     },
-    /// A scale with no evaluation task, or with `pick_place` among them (it is always collected and
-    /// evaluated besides the evaluation tasks).
+    /// A scale with no evaluation task, with `pick_place` among them (it is always collected and
+    /// evaluated besides the evaluation tasks), or with a learning-rate scale that is not positive.
     #[error("{plan}: scale `{scale}`: {message}")]
-    BadTasks {
+    BadScale {
         plan: String,
         scale: String,
         message: &'static str,

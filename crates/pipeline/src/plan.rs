@@ -438,6 +438,7 @@ mod tests {
         dagger_steps = 0
         vl_episodes = 1
         steps = [2, 2, 2]
+        lr_scale = 1.0
         batch_size = 2
         vl_batch_size = 2
         kv_repeat = 2

@@ -18,6 +18,7 @@
 //!        dagger_steps = 0
 //!        vl_episodes = 1
 //!        steps = [2, 3, 4]
+//!        lr_scale = 1.0
 //!        batch_size = 2
 //!        vl_batch_size = 2
 //!        kv_repeat = 2
@@ -58,6 +59,9 @@ pub struct ScaleFile {
     pub vl_episodes: usize,
     /// Optimizer steps of Stage I, II and III runs.
     pub steps: [u64; 3],
+    /// Multiplies every run's learning rates (`optim.lr`, `optim.end_lr`): the recipes' rates are for
+    /// `sim-s`, and `tiny`, trained from scratch, learns faster at higher ones (README, "the learning rate").
+    pub lr_scale: f64,
     pub batch_size: usize,
     pub vl_batch_size: usize,
     pub kv_repeat: usize,
@@ -93,6 +97,8 @@ pub struct Scale {
     pub vl_episodes: usize,
     /// Optimizer steps of Stage I, II and III runs ([`Scale::steps`]).
     pub stage_steps: [u64; 3],
+    /// Multiplies every run's learning rates.
+    pub lr_scale: f64,
     pub batch_size: usize,
     pub vl_batch_size: usize,
     pub kv_repeat: usize,
@@ -123,7 +129,7 @@ impl ScaleFile {
                 source,
             })?);
         }
-        let bad = |message| PlanError::BadTasks {
+        let bad = |message| PlanError::BadScale {
             plan: plan.into(),
             scale: name.into(),
             message,
@@ -135,6 +141,9 @@ impl ScaleFile {
             return Err(bad(
                 "pick_place is not an evaluation task (it is always collected and evaluated besides them)",
             ));
+        }
+        if !(self.lr_scale.is_finite() && self.lr_scale > 0.0) {
+            return Err(bad("lr_scale must be a positive number"));
         }
         Ok(Scale {
             name: name.into(),
@@ -152,6 +161,7 @@ impl ScaleFile {
             dagger_steps: self.dagger_steps,
             vl_episodes: self.vl_episodes,
             stage_steps: self.steps,
+            lr_scale: self.lr_scale,
             batch_size: self.batch_size,
             vl_batch_size: self.vl_batch_size,
             kv_repeat: self.kv_repeat,

@@ -114,7 +114,7 @@ pub fn train_run(out: &OutputFolder, scale: &Scale, run: &Run, steps: u64, with_
 }
 
 /// The recipe `run` of a plan trains for `steps`: its committed recipe in the output folder with
-/// [`overrides`] set over it.
+/// [`overrides`] set over it, and its learning rates multiplied by the scale's `lr_scale`.
 pub fn run_recipe(
     out: &OutputFolder,
     scale: &Scale,
@@ -124,10 +124,13 @@ pub fn run_recipe(
 ) -> Result<TrainRecipe> {
     let file = out.recipes().join(&run.recipe);
     let o = overrides(out, scale, run, steps, with_vl);
-    TrainRecipe::load(&file, &o).map_err(|source| PipelineError::Recipe {
+    let mut recipe = TrainRecipe::load(&file, &o).map_err(|source| PipelineError::Recipe {
         path: file.clone(),
         source: Box::new(source),
-    })
+    })?;
+    recipe.optim.lr *= scale.lr_scale;
+    recipe.optim.end_lr *= scale.lr_scale;
+    Ok(recipe)
 }
 
 /// Trains `recipe` as `run` (resuming), once the run it starts from is trained.
@@ -142,4 +145,40 @@ pub fn train_loaded(run: &Run, recipe: TrainRecipe) -> Result<()> {
     }
     train_recipe(recipe, true)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::plan::Plan;
+    use crate::recipes::write_recipes;
+
+    #[test]
+    fn the_scales_lr_scale_multiplies_both_rates_of_every_run() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = OutputFolder::new(dir.path());
+        write_recipes(&out.recipes()).unwrap();
+        let rates = |scale: &str, run: &str| {
+            let plan = Plan::embedded("quickstart", scale).unwrap();
+            let run = plan.run(run).unwrap();
+            let with_vl = run.stage != crate::plan::Stage::I;
+            let recipe = run_recipe(&out, &plan.scale, run, 10, with_vl).unwrap();
+            (recipe.optim.lr, recipe.optim.end_lr)
+        };
+        // The committed recipes' rates at `lr_scale = 1`, five times them on `tiny`.
+        assert_eq!(rates("quickstart", "stage2_cotrain"), (2e-4, 2e-5));
+        for run in [
+            "stage1_human",
+            "stage2_cotrain",
+            "stage3_fewshot",
+            "pick_place_only",
+        ] {
+            let (lr, end) = rates("quickstart", run);
+            let (tiny_lr, tiny_end) = rates("tiny", run);
+            assert!(
+                (tiny_lr - 5.0 * lr).abs() < 1e-12 && (tiny_end - 5.0 * end).abs() < 1e-12,
+                "{run}"
+            );
+        }
+    }
 }

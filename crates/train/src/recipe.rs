@@ -503,6 +503,38 @@ impl TrainRecipe {
         toml::to_string_pretty(self).unwrap_or_default()
     }
 
+    /// The same recipe with every file path absolute, so that a run folder's `recipe.toml` trains again
+    /// from wherever it is read (relative paths are resolved against the recipe file's folder, and those
+    /// given by `--set` against the working directory).
+    pub fn with_absolute_paths(&self) -> Self {
+        let abs = |p: &mut PathBuf| {
+            if let Ok(a) = std::path::absolute(&*p) {
+                *p = a;
+            }
+        };
+        let mut r = self.clone();
+        abs(&mut r.out);
+        for p in [&mut r.norm_stats, &mut r.init.checkpoint, &mut r.init.vlm]
+            .into_iter()
+            .flatten()
+        {
+            abs(p);
+        }
+        for e in &mut r.data {
+            abs(&mut e.path);
+            if let Some(m) = &mut e.mapping {
+                abs(m);
+            }
+        }
+        for e in &mut r.vl {
+            abs(&mut e.path);
+            if let Some(root) = &mut e.image_root {
+                abs(root);
+            }
+        }
+        r
+    }
+
     fn validate(&self) -> std::result::Result<(), String> {
         if self.steps == 0 || self.batch_size == 0 || self.kv_repeat == 0 {
             return Err("steps, batch_size and kv_repeat must be positive".into());

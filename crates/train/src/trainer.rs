@@ -343,7 +343,8 @@ impl Trainer {
         std::fs::create_dir_all(&recipe.out).map_err(|e| TrainError::io(&recipe.out, e))?;
         if collective.rank() == 0 {
             let p = recipe.out.join("recipe.toml");
-            std::fs::write(&p, recipe.to_toml()).map_err(|e| TrainError::io(&p, e))?;
+            let text = recipe.with_absolute_paths().to_toml();
+            std::fs::write(&p, text).map_err(|e| TrainError::io(&p, e))?;
             let p = recipe.out.join("norm_stats.json");
             std::fs::write(&p, &norm_stats).map_err(|e| TrainError::io(&p, e))?;
         }

@@ -148,6 +148,31 @@ fn every_committed_recipe_loads() {
 }
 
 #[test]
+fn a_run_folders_recipe_loads_back_to_the_recipe_it_trained_from_anywhere() {
+    // Paths of a recipe file resolve against its folder, those of `--set` against the working directory:
+    // the copy a run folder keeps names them absolutely, so reading it from the run folder finds the same
+    // files.
+    let sets = ["out=runs/x".to_string(), "norm_stats=runs/ns.json".to_string()];
+    let recipe = TrainRecipe::load(&recipes().join("stage3_fewshot.toml"), &sets).unwrap();
+    assert!(recipe.out.is_relative());
+    let kept = recipe.with_absolute_paths();
+    let cwd = std::env::current_dir().unwrap();
+    assert_eq!(kept.out, cwd.join("runs/x"));
+    assert_eq!(
+        kept.norm_stats.as_deref(),
+        Some(cwd.join("runs/ns.json").as_path())
+    );
+    assert!(
+        kept.data.iter().all(|e| e.path.is_absolute())
+            && kept.init.checkpoint.as_ref().unwrap().is_absolute()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("recipe.toml");
+    std::fs::write(&file, kept.to_toml()).unwrap();
+    assert_eq!(TrainRecipe::load(&file, &[]).unwrap(), kept);
+}
+
+#[test]
 fn a_run_folder_with_checkpoints_needs_resume() {
     let d = data();
     let o = tiny(&d, "r", &[&d.robot], &["steps=1".into(), FROM_VLM.into()]);
