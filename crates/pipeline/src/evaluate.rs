@@ -4,14 +4,16 @@
 //! second invocation reads back instead of evaluating again); the run of [`STRIPS_RUN`] also writes
 //! rollout strips, which the report shows.
 
-use bridgevla_sim::eval::{EvalConfig, EvalReport, evaluate};
+use bridgevla_sim::error::SimError;
+use bridgevla_sim::eval::{EvalConfig, EvalReport, evaluate_with_progress};
+use bridgevla_sim::policy::Policy;
 
 use crate::collect::with_pick_place;
 use crate::error::{PipelineError, Result};
 use crate::folder::{self, OutputFolder};
 use crate::plan::Run;
 use crate::policy::CheckpointPolicy;
-use crate::progress::Phase;
+use crate::progress::{Phase, train_bar};
 use crate::scale::Scale;
 
 /// The run whose evaluation writes head-view strips (`eval/<run>/strips`) for the report's rollouts.
@@ -34,26 +36,35 @@ pub fn evaluate_run(out: &OutputFolder, scale: &Scale, run: &Run) -> Result<Eval
         layout_seed: scale.seed,
         ..EvalConfig::default()
     };
-    let phase = Phase::spinner(
-        &format!("evaluate {}", run.name),
-        &format!(
-            "{{spinner}} evaluating {} closed-loop: {} tasks × {} trials ({{elapsed}})",
-            run.name,
-            cfg.tasks.len(),
-            cfg.trials
-        ),
-    );
     let failed = |source| PipelineError::Evaluate {
         run: run.name.clone(),
         source,
     };
     let mut policy = CheckpointPolicy::load(&out.run(&run.name), &run.name)?;
-    let report = evaluate(&cfg, &mut policy).map_err(failed)?;
-    phase.finish_and_clear();
+    let report = evaluate_with_bar(&cfg, &mut policy, &format!("evaluate {}", run.name)).map_err(failed)?;
     report
         .write(&dir, &run.name, run.stage.as_str())
         .map_err(failed)?;
     let text = serde_json::to_string(&report).map_err(PipelineError::json("encoding", &cached))?;
     folder::write(&cached, text)?;
+    Ok(report)
+}
+
+/// Evaluates `policy` as `cfg` says, with a progress bar of trials (and its status line off a terminal)
+/// named `phase`: the trials done, how many succeeded, and the time left.
+pub fn evaluate_with_bar(
+    cfg: &EvalConfig,
+    policy: &mut dyn Policy,
+    phase: &str,
+) -> std::result::Result<EvalReport, SimError> {
+    let phase = Phase::bar(phase, train_bar(phase));
+    let report = evaluate_with_progress(cfg, policy, &mut |done, total| {
+        let bar = phase.progress();
+        bar.set_length(total as u64);
+        bar.set_position(done.len() as u64);
+        let succeeded = done.iter().filter(|t| t.success).count();
+        bar.set_message(format!("trials · {succeeded} succeeded"));
+    })?;
+    phase.finish_and_clear();
     Ok(report)
 }

@@ -9,12 +9,13 @@
 //!   success over the evaluation tasks with its 95 % interval.
 
 use bridgevla_data::recipe::DataEntry;
-use bridgevla_sim::eval::{EvalConfig, EvalReport, Protocol, evaluate};
+use bridgevla_sim::eval::{EvalConfig, EvalReport, Protocol};
 use bridgevla_train::open_loop::OpenLoopConfig;
 use serde_json::{Value, json};
 
 use crate::collect::collect_memorise;
 use crate::error::{PipelineError, Result};
+use crate::evaluate::evaluate_with_bar;
 use crate::folder::OutputFolder;
 use crate::plan::{Plan, Run, Rung};
 use crate::policy::CheckpointPolicy;
@@ -47,9 +48,11 @@ pub fn memorise(out: &OutputFolder, plan: &Plan, run: &Run) -> Result<Vec<Value>
         seed: s.seed,
         ..EvalConfig::default()
     };
-    let closed = evaluate(&cfg, &mut policy).map_err(|source| PipelineError::Evaluate {
-        run: "the memorise rung".into(),
-        source,
+    let closed = evaluate_with_bar(&cfg, &mut policy, "evaluate the memorise rung").map_err(|source| {
+        PipelineError::Evaluate {
+            run: "the memorise rung".into(),
+            source,
+        }
     })?;
     let fraction = fit.translation_fraction();
     Ok(vec![

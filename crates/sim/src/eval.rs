@@ -362,6 +362,17 @@ fn trial(
 
 /// Evaluates `policy` on every task of `cfg`.
 pub fn evaluate(cfg: &EvalConfig, policy: &mut dyn Policy) -> Result<EvalReport> {
+    evaluate_with_progress(cfg, policy, &mut |_, _| {})
+}
+
+/// [`evaluate`], calling `progress(trials so far, total trials)` after every trial (failing trials run to
+/// the frame limit, so an evaluation of a weak policy is long).
+pub fn evaluate_with_progress(
+    cfg: &EvalConfig,
+    policy: &mut dyn Policy,
+    progress: &mut dyn FnMut(&[TrialResult], usize),
+) -> Result<EvalReport> {
+    let total = cfg.tasks.len() * cfg.trials;
     let mut renderer = None;
     let mut trials = Vec::new();
     for dir in [&cfg.strips, &cfg.videos, &cfg.traces].into_iter().flatten() {
@@ -379,6 +390,7 @@ pub fn evaluate(cfg: &EvalConfig, policy: &mut dyn Policy) -> Result<EvalReport>
                 )?;
             }
             trials.push(r);
+            progress(&trials, total);
         }
     }
     report(policy.name(), cfg, trials)

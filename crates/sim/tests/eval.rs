@@ -4,7 +4,7 @@
 //! paper's layout with 95 % intervals, its protocol and its layout seed.
 
 use bridgevla_sim::error::Result;
-use bridgevla_sim::eval::{EvalConfig, Protocol, evaluate};
+use bridgevla_sim::eval::{EvalConfig, Protocol, evaluate, evaluate_with_progress};
 use bridgevla_sim::policy::{ActionChunk, EpisodeContext, ExpertPolicy, Observation, Policy};
 use bridgevla_sim::scene::Embodiment;
 use bridgevla_sim::tasks::{LayoutMode, Setup, TaskKind};
@@ -157,7 +157,13 @@ fn the_train_protocol_replays_the_layouts_collection_draws() {
     cfg.layout_seed = 3;
     cfg.tasks = vec![TaskKind::OpenDrawer];
     cfg.trials = 2;
-    let report = evaluate(&cfg, &mut ExpertPolicy::new(16)).unwrap();
+    // Progress is told after every trial, with the trials so far.
+    let mut told = Vec::new();
+    let report = evaluate_with_progress(&cfg, &mut ExpertPolicy::new(16), &mut |done, total| {
+        told.push((done.len(), total, done.last().map(|t| t.trial)));
+    })
+    .unwrap();
+    assert_eq!(told, [(1, 2, Some(0)), (2, 2, Some(1))]);
     assert_eq!(report.overall.success, 1.0);
     assert_eq!(report.protocol, Protocol::Train);
 }

@@ -7,9 +7,10 @@ use anyhow::Context;
 use bridgevla_model::policy::InpaintMask;
 use bridgevla_pipeline::CheckpointPolicy;
 use bridgevla_pipeline::dagger::collect_with_bar;
+use bridgevla_pipeline::evaluate::evaluate_with_bar;
 use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE, collect};
 use bridgevla_sim::dagger::DaggerConfig;
-use bridgevla_sim::eval::{EvalConfig, Protocol, evaluate};
+use bridgevla_sim::eval::{EvalConfig, Protocol};
 use bridgevla_sim::perturb::Perturb;
 use bridgevla_sim::policy::{ExpertPolicy, Policy};
 use bridgevla_sim::scene::Embodiment as SimEmbodiment;
@@ -153,7 +154,7 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
         };
         (Box::new(policy), name)
     };
-    let report = evaluate(&cfg, policy.as_mut()).context("evaluating")?;
+    let report = evaluate_with_bar(&cfg, policy.as_mut(), "eval").context("evaluating")?;
     report
         .write(&a.out, &name, &name)
         .with_context(|| format!("writing {}", a.out.display()))?;
