@@ -553,9 +553,14 @@ mod tests {
     #[test]
     fn dagger_rounds_train_on_from_the_previous_round_and_join_the_ladder_and_the_tables() {
         let plan = Plan::embedded("quickstart", "tiny").unwrap();
-        assert_eq!(plan.scale.dagger_rounds, 2);
+        assert_eq!(plan.scale.dagger_rounds, 4);
         let names: Vec<&str> = plan.dagger.iter().map(|r| r.run.name.as_str()).collect();
-        assert_eq!(names, ["stage3_fewshot_dagger1", "stage3_fewshot_dagger2"]);
+        assert_eq!(
+            names,
+            (1..=4)
+                .map(|r| format!("stage3_fewshot_dagger{r}"))
+                .collect::<Vec<_>>()
+        );
         let base = plan.run("stage3_fewshot").unwrap();
         for (i, r) in plan.dagger.iter().enumerate() {
             let from = if i == 0 {
@@ -587,7 +592,8 @@ mod tests {
             "{}",
             table.title
         );
-        assert_eq!(table.rows, ["stage3_fewshot", names[0], names[1]]);
+        assert_eq!(table.rows[0], "stage3_fewshot");
+        assert_eq!(table.rows[1..], names[..]);
 
         // Without rounds at the scale, nothing is added.
         let plain = Plan::embedded("quickstart", "quickstart").unwrap();

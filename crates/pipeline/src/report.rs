@@ -88,7 +88,7 @@ fn header(plan: &Plan) -> String {
         "Scale `{}`: preset `{}`, evaluation tasks {}, {} trials per task (each its own held-out \
          layout: objects, head pose and distractors drawn from the evaluation stream, layout seed = seed), seed {}. Data: {} human_wild and {} human_lab episodes per task, {} robot \
          pick-and-place episodes, {} few-shot robot demos per task{}. Training: batch {} (+{} VL), kv_repeat {}, \
-         steps I/II/III = {}/{}/{}.\n\n",
+         steps I/II/III = {}/{}/{}{}.\n\n",
         s.name,
         s.preset,
         s.tasks
@@ -116,6 +116,11 @@ fn header(plan: &Plan) -> String {
         s.stage_steps[0],
         s.stage_steps[1],
         s.stage_steps[2],
+        if s.lr_scale == 1.0 {
+            String::new()
+        } else {
+            format!(", the recipes' learning rates × {}", s.lr_scale)
+        },
     );
     if !plan.dagger.is_empty() {
         md += &format!(
@@ -305,6 +310,17 @@ mod tests {
             trials,
             progress,
         }
+    }
+
+    #[test]
+    fn the_header_names_a_learning_rate_scale_other_than_one() {
+        let tiny = header(&Plan::embedded("quickstart", "tiny").unwrap());
+        assert!(
+            tiny.contains("steps I/II/III = 2000/3000/2000, the recipes' learning rates × 5."),
+            "{tiny}"
+        );
+        let plain = header(&Plan::embedded("quickstart", "quickstart").unwrap());
+        assert!(!plain.contains("learning rates"), "{plain}");
     }
 
     #[test]
