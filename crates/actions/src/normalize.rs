@@ -363,13 +363,9 @@ impl Normalizer {
         (0..s.dim())
             .map(|d| {
                 let span = s.q99[d] - s.q01[d];
-                let degenerate = match self.mode {
-                    NormMode::Quantile => span < EPS,
-                    NormMode::Zscore => s.std[d] < EPS,
-                };
-                let constant = match self.mode {
-                    NormMode::Quantile => 0.5 * (s.q01[d] + s.q99[d]),
-                    NormMode::Zscore => s.mean[d],
+                let (degenerate, constant) = match self.mode {
+                    NormMode::Quantile => (span < EPS, 0.5 * (s.q01[d] + s.q99[d])),
+                    NormMode::Zscore => (s.std[d] < EPS, s.mean[d]),
                 };
                 match self.mode {
                     _ if hold_constants && (degenerate || span < HOLD_SPAN) => Map::Constant(constant),

@@ -108,13 +108,8 @@ pub fn collect_with_bar(
 ) -> Result<DaggerSummary, SimError> {
     let phase = Phase::bar(phase, train_bar(phase));
     let summary = collect_dagger(cfg, policy, &mut |done, total, s| {
-        let bar = phase.progress();
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-        bar.set_message(format!(
-            "layouts · {} takeovers kept, {} failed",
-            s.episodes, s.skipped
-        ));
+        let message = format!("layouts · {} takeovers kept, {} failed", s.episodes, s.skipped);
+        phase.show(done, total, message);
     })?;
     phase.finish_and_clear();
     Ok(summary)

@@ -59,11 +59,8 @@ pub fn evaluate_with_bar(
 ) -> std::result::Result<EvalReport, SimError> {
     let phase = Phase::bar(phase, train_bar(phase));
     let report = evaluate_with_progress(cfg, policy, &mut |done, total| {
-        let bar = phase.progress();
-        bar.set_length(total as u64);
-        bar.set_position(done.len() as u64);
         let succeeded = done.iter().filter(|t| t.success).count();
-        bar.set_message(format!("trials · {succeeded} succeeded"));
+        phase.show(done.len(), total, format!("trials · {succeeded} succeeded"));
     })?;
     phase.finish_and_clear();
     Ok(report)

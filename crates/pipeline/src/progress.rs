@@ -61,6 +61,13 @@ impl Phase {
         &self.bar
     }
 
+    /// Shows `done` of `total` units of work, with `message` after them.
+    pub fn show(&self, done: usize, total: usize, message: String) {
+        self.bar.set_length(total as u64);
+        self.bar.set_position(done as u64);
+        self.bar.set_message(message);
+    }
+
     pub fn finish_and_clear(&self) {
         self.bar.finish_and_clear();
     }
