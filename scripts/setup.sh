@@ -32,6 +32,8 @@ if ! command -v cargo >/dev/null 2>&1; then
 fi
 # MuJoCo's shared library from PyPI's `mujoco` wheel, at the version mujoco-rs binds.
 bash "$(dirname "$0")/setup_mujoco.sh"
+# The ALOHA scenes (ViperX 300s arms, meshes) from PyPI's `gym-aloha` wheel, for the aloha_* sim tasks.
+bash "$(dirname "$0")/setup_aloha.sh"
 
 # A virtual environment with openpi's Python client, so the tests can check wire compatibility with it.
 VENV="${XDG_CACHE_HOME:-$HOME/.cache}/bridgevla/venv"

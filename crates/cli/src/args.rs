@@ -130,6 +130,10 @@ pub struct DaggerArgs {
     /// Steps of each chunk the policy executes before it is queried again (as `eval --execute-steps`).
     #[arg(long, default_value_t = 8)]
     pub execute_steps: usize,
+    /// Temporal ensembling of the policy's chunks, M as in `eval --ensemble` (so the takeovers start from
+    /// states the evaluation's execution reaches).
+    #[arg(long, value_name = "M")]
+    pub ensemble: Option<f64>,
     /// Seeds the policy's own randomness (as `eval --seed`).
     #[arg(long, default_value_t = 0)]
     pub policy_seed: u64,

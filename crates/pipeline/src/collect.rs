@@ -17,7 +17,8 @@ use std::path::{Path, PathBuf};
 
 use bridgevla_data::recipe::DataEntry;
 use bridgevla_data::stats::pooled_stats;
-use bridgevla_sim::collect::{CollectConfig, CollectSummary, collect};
+use bridgevla_sim::SimError;
+use bridgevla_sim::collect::{CollectConfig, CollectSummary, collect_with_progress};
 use bridgevla_sim::scene::Embodiment;
 use bridgevla_sim::tasks::TaskKind;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -25,7 +26,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::error::{PipelineError, Result};
 use crate::execute::Timer;
 use crate::folder::{self, OutputFolder, done_marker};
-use crate::progress::Phase;
+use crate::progress::{Phase, train_bar};
 use crate::scale::Scale;
 
 /// Which tasks a dataset records.
@@ -120,19 +121,39 @@ fn collect_into(
     image_size: u32,
 ) -> Result<CollectSummary> {
     folder::clear(path)?;
-    let summary = collect(&CollectConfig {
-        embodiment,
-        tasks,
-        episodes,
-        seed,
-        out: path.to_path_buf(),
-        image_size,
-        perturb: None,
-    })
+    let name = path
+        .file_name()
+        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+    let summary = collect_with_bar(
+        &CollectConfig {
+            embodiment,
+            tasks,
+            episodes,
+            seed,
+            out: path.to_path_buf(),
+            image_size,
+            perturb: None,
+        },
+        &format!("collect {name}"),
+    )
     .map_err(|source| PipelineError::Collect {
         path: path.to_path_buf(),
         source,
     })?;
+    Ok(summary)
+}
+
+/// Collects `cfg`'s expert episodes with a progress bar named `phase` (a plain status line off a terminal).
+pub fn collect_with_bar(cfg: &CollectConfig, phase: &str) -> std::result::Result<CollectSummary, SimError> {
+    let phase = Phase::bar(phase, train_bar(phase));
+    let summary = collect_with_progress(cfg, &mut |done, total, skipped| {
+        phase.show(
+            done,
+            total,
+            format!("episodes · {skipped} failed expert runs skipped"),
+        );
+    })?;
+    phase.finish_and_clear();
     Ok(summary)
 }
 
@@ -160,13 +181,6 @@ pub fn collect_all(out: &OutputFolder, scale: &Scale, timer: &mut Timer) -> Resu
         let name = d.name;
         let tasks = d.tasks.at(scale);
         timer.time(format!("collect {name}"), || {
-            let phase = Phase::spinner(
-                &format!("collect {name}"),
-                &format!(
-                    "{{spinner}} collecting {name}: {episodes} episodes × {} tasks ({{elapsed}})",
-                    tasks.len()
-                ),
-            );
             let summary = collect_into(
                 &path,
                 d.embodiment,
@@ -175,7 +189,7 @@ pub fn collect_all(out: &OutputFolder, scale: &Scale, timer: &mut Timer) -> Resu
                 scale.seed + d.offset,
                 scale.image_size,
             )?;
-            phase.finish_and_clear();
+
             eprintln!(
                 "collected {name}: {} episodes, {} frames, {:.1} episodes/s",
                 summary.episodes, summary.frames, summary.episodes_per_s

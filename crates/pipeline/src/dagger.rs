@@ -76,6 +76,7 @@ fn collect_takeovers(out: &OutputFolder, scale: &Scale, round: &DaggerRound) -> 
         window: WINDOW,
         recovery_frames: RECOVERY_FRAMES,
         execute_steps: EvalConfig::default().execute_steps,
+        ensemble: scale.ensemble,
         image_size: scale.image_size,
         policy_seed: scale.seed + round.round as u64,
         out: path.clone(),

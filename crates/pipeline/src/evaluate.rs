@@ -34,6 +34,7 @@ pub fn evaluate_run(out: &OutputFolder, scale: &Scale, run: &Run) -> Result<Eval
         strips: (run.name == STRIPS_RUN).then(|| dir.join("strips")),
         seed: scale.seed,
         layout_seed: scale.seed,
+        ensemble: scale.ensemble,
         ..EvalConfig::default()
     };
     let failed = |source| PipelineError::Evaluate {

@@ -46,6 +46,7 @@ pub fn memorise(out: &OutputFolder, plan: &Plan, run: &Run) -> Result<Vec<Value>
         protocol: Protocol::Train,
         layout_seed: seed,
         seed: s.seed,
+        ensemble: s.ensemble,
         ..EvalConfig::default()
     };
     let closed = evaluate_with_bar(&cfg, &mut policy, "evaluate the memorise rung").map_err(|source| {

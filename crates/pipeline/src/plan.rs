@@ -551,6 +551,22 @@ mod tests {
     }
 
     #[test]
+    fn a_scales_ensemble_is_optional_and_a_finite_number_at_least_zero() {
+        let at = |extra: &str| {
+            let text = format!(
+                "title = \"t\"\nruns = []\ncomparisons = []\nalignment = []\nladder = []\n{SCALE}{extra}"
+            );
+            PlanFile::parse("p.toml", &text)?.into_plan("p.toml", &Catalogue::parse(RUNS).unwrap(), "s")
+        };
+        assert_eq!(at("").unwrap().scale.ensemble, None);
+        assert_eq!(at("ensemble = 0.01").unwrap().scale.ensemble, Some(0.01));
+        for bad in ["-0.5", "nan"] {
+            let e = at(&format!("ensemble = {bad}")).unwrap_err().to_string();
+            assert!(e.contains("ensemble must be a finite number ≥ 0"), "{bad}: {e}");
+        }
+    }
+
+    #[test]
     fn dagger_rounds_train_on_from_the_previous_round_and_join_the_ladder_and_the_tables() {
         let plan = Plan::embedded("quickstart", "tiny").unwrap();
         assert_eq!(plan.scale.dagger_rounds, 4);

@@ -122,6 +122,12 @@ fn header(plan: &Plan) -> String {
             format!(", the recipes' learning rates × {}", s.lr_scale)
         },
     );
+    if let Some(m) = s.ensemble {
+        md += &format!(
+            "Execution: every frame's chunk, temporally ensembled (ACT, weights exp(−{m}·i)), in the evaluations \
+             and the DAgger rounds' runs.\n\n"
+        );
+    }
     if !plan.dagger.is_empty() {
         md += &format!(
             "On-policy corrections (DAgger): {} round{} of {} steps each, taking over the policy's closed-loop runs on \

@@ -1,5 +1,5 @@
 //! How much of everything a plan runs: a `[scales.<name>]` table of a plan file ([`ScaleFile`], the file's
-//! field names, every field required) and what the pipeline runs from ([`Scale`]: tasks parsed, the
+//! field names, every field required but `ensemble`) and what the pipeline runs from ([`Scale`]: tasks parsed, the
 //! preset's image size and horizon filled in).
 //!
 //! ```
@@ -62,6 +62,10 @@ pub struct ScaleFile {
     /// Multiplies every run's learning rates (`optim.lr`, `optim.end_lr`): the recipes' rates are for
     /// `sim-s`, and `tiny`, trained from scratch, learns faster at higher ones (README, "the learning rate").
     pub lr_scale: f64,
+    /// Optional: temporal ensembling (ACT's m, as `eval --ensemble`) of the chunks of every policy the
+    /// plan evaluates or takes over in DAgger rounds. Absent: the first `execute_steps` of each chunk.
+    #[serde(default)]
+    pub ensemble: Option<f64>,
     pub batch_size: usize,
     pub vl_batch_size: usize,
     pub kv_repeat: usize,
@@ -99,6 +103,8 @@ pub struct Scale {
     pub stage_steps: [u64; 3],
     /// Multiplies every run's learning rates.
     pub lr_scale: f64,
+    /// Temporal ensembling of evaluated and taken-over policies' chunks (None: chunks executed in part).
+    pub ensemble: Option<f64>,
     pub batch_size: usize,
     pub vl_batch_size: usize,
     pub kv_repeat: usize,
@@ -145,6 +151,9 @@ impl ScaleFile {
         if !(self.lr_scale.is_finite() && self.lr_scale > 0.0) {
             return Err(bad("lr_scale must be a positive number"));
         }
+        if self.ensemble.is_some_and(|m| !(m.is_finite() && m >= 0.0)) {
+            return Err(bad("ensemble must be a finite number ≥ 0"));
+        }
         Ok(Scale {
             name: name.into(),
             preset: self.preset,
@@ -162,6 +171,7 @@ impl ScaleFile {
             vl_episodes: self.vl_episodes,
             stage_steps: self.steps,
             lr_scale: self.lr_scale,
+            ensemble: self.ensemble,
             batch_size: self.batch_size,
             vl_batch_size: self.vl_batch_size,
             kv_repeat: self.kv_repeat,

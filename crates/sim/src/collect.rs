@@ -319,6 +319,15 @@ pub struct CollectSummary {
 
 /// Collects `episodes` successful expert episodes per task into one LeRobot dataset at `out`.
 pub fn collect(cfg: &CollectConfig) -> Result<CollectSummary> {
+    collect_with_progress(cfg, &mut |_, _, _| {})
+}
+
+/// [`collect`], calling `progress(written, total, skipped)` after every expert run: episodes written so
+/// far, episodes asked for over all tasks, and failed runs skipped so far.
+pub fn collect_with_progress(
+    cfg: &CollectConfig,
+    progress: &mut dyn FnMut(usize, usize, usize),
+) -> Result<CollectSummary> {
     if let Some(p) = &cfg.perturb {
         p.validate().map_err(|message| SimError::Invalid {
             op: "collect --perturb",
@@ -360,14 +369,15 @@ pub fn collect(cfg: &CollectConfig) -> Result<CollectSummary> {
             };
             let rec = record_episode_with(task, cfg.embodiment, seed, renderer.as_mut(), opts)?;
             seed += 1;
-            if !rec.success {
+            if rec.success {
+                writer.write_episode(&rec.episode).map_err(write_err(&cfg.out))?;
+                frames += rec.episode.len();
+                episodes += 1;
+                done += 1;
+            } else {
                 skipped += 1;
-                continue;
             }
-            writer.write_episode(&rec.episode).map_err(write_err(&cfg.out))?;
-            frames += rec.episode.len();
-            episodes += 1;
-            done += 1;
+            progress(episodes, cfg.episodes * cfg.tasks.len(), skipped);
         }
     }
     writer.finish().map_err(write_err(&cfg.out))?;

@@ -24,7 +24,7 @@ use nalgebra::{Isometry3, Vector3};
 
 use crate::collect::{Recorder, source_kind, write_err};
 use crate::error::{Result, SimError};
-use crate::eval::{Query, policy_seed, query};
+use crate::eval::{Execution, policy_seed, query};
 use crate::perturb::Push;
 use crate::physics::{FRAME_HZ, Sim};
 use crate::policy::{EpisodeContext, Policy};
@@ -48,6 +48,8 @@ pub struct DaggerConfig {
     pub recovery_frames: usize,
     /// Steps of each chunk the policy executes before it is queried again.
     pub execute_steps: usize,
+    /// Temporal ensembling of the policy's chunks, as `eval --ensemble` executes them.
+    pub ensemble: Option<f64>,
     /// View size (square), as `sim collect` records them.
     pub image_size: u32,
     /// Seeds the policy's own randomness (as `eval --seed`).
@@ -192,13 +194,13 @@ fn takeover(
         sim: &sim,
     })?;
     // The policy's run up to the takeover, exactly as `eval` executes it.
+    let mut execution = Execution::new(cfg.execute_steps, cfg.ensemble);
     while sim.frame_index() < at {
         if setup.success(&sim) {
             return Ok(Takeover::Solved);
         }
-        let Query { targets, grips, .. } = query(&mut sim, &setup, policy, Some(renderer))?;
-        let steps = cfg.execute_steps.clamp(1, targets.len());
-        for (t, g) in targets.iter().zip(&grips).take(steps) {
+        let q = query(&mut sim, &setup, policy, Some(renderer))?;
+        for (t, g) in execution.frames(&q) {
             sim.frame([*t[0].isometry(), *t[1].isometry()], [g[0] > 0.5, g[1] > 0.5]);
             if sim.frame_index() >= at {
                 break;

@@ -25,6 +25,13 @@ pub enum SimError {
     Invalid { op: &'static str, message: String },
     #[error("I/O on {path}: {source}")]
     Io { path: PathBuf, source: std::io::Error },
+    #[error("{what} not found at {path}: run {script} to fetch them (or point {env} at an unpacked copy)")]
+    MissingAssets {
+        what: &'static str,
+        path: PathBuf,
+        script: &'static str,
+        env: &'static str,
+    },
     #[error("writing {path}: {message}")]
     Write { path: PathBuf, message: String },
 }

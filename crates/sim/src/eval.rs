@@ -187,6 +187,41 @@ pub(crate) struct Query {
     pub grips: Vec<[f64; 2]>,
 }
 
+/// How queried chunks become executed frames: the first `execute_steps` of each chunk, then the policy is
+/// queried again; or, with an ensemble, one frame of ACT's temporal ensemble of every chunk so far. `eval`
+/// and `sim dagger` share it, so that a takeover starts from a state the evaluation's execution reaches.
+pub(crate) struct Execution {
+    execute_steps: usize,
+    ensemble: Option<TemporalEnsemble>,
+}
+
+impl Execution {
+    pub(crate) fn new(execute_steps: usize, ensemble: Option<f64>) -> Self {
+        Execution {
+            execute_steps,
+            ensemble: ensemble.map(TemporalEnsemble::new),
+        }
+    }
+
+    /// The targets and raw gripper outputs to execute, in order, after the query `q`.
+    pub(crate) fn frames(&mut self, q: &Query) -> Vec<([Pose; 2], [f64; 2])> {
+        match self.ensemble.as_mut() {
+            // The chunk's step i is the target of frame `q.frame + 1 + i`.
+            Some(ens) => {
+                ens.add_chunk(q.frame + 1, &q.targets, &q.grips);
+                ens.take(q.frame + 1).into_iter().collect()
+            }
+            None => q
+                .targets
+                .iter()
+                .copied()
+                .zip(q.grips.iter().copied())
+                .take(self.execute_steps.clamp(1, q.targets.len()))
+                .collect(),
+        }
+    }
+}
+
 /// Shows `policy` the current state of `sim` (rendered views if it needs them) and turns its chunk into
 /// targets.
 pub(crate) fn query(
@@ -258,30 +293,17 @@ fn trial(
     let mut video = Vec::new();
     let mut trace = Vec::new();
     let max = task.max_frames();
-    let mut ensemble = cfg.ensemble.map(TemporalEnsemble::new);
+    let mut execution = Execution::new(cfg.execute_steps, cfg.ensemble);
     while sim.frame_index() < max && !setup.success(&sim) {
+        let q = query(&mut sim, &setup, policy, renderer.as_mut())?;
+        let plan = execution.frames(&q);
         let Query {
             eef,
             gripper,
             frame,
             chunk,
-            targets,
-            grips,
-        } = query(&mut sim, &setup, policy, renderer.as_mut())?;
-        let k = targets.len();
-        // The chunk's step i is the target of frame `frame + 1 + i`.
-        let plan: Vec<([Pose; 2], [f64; 2])> = match ensemble.as_mut() {
-            Some(ens) => {
-                ens.add_chunk(frame + 1, &targets, &grips);
-                ens.take(frame + 1).into_iter().collect()
-            }
-            None => targets
-                .iter()
-                .copied()
-                .zip(grips)
-                .take(cfg.execute_steps.clamp(1, k))
-                .collect(),
-        };
+            ..
+        } = q;
         let mut executed = Vec::new();
         for (t, g) in &plan {
             let grip = [g[0] > 0.5, g[1] > 0.5];

@@ -19,6 +19,8 @@
 //!   ([`interval`]); every trial on its own held-out layout ([`tasks::LayoutMode::Heldout`]) or on the
 //!   paper's two fixed scenes.
 //! - [`vl`] — vision-language question–answer pairs from scene state.
+//! - [`aloha`] — the ACT paper's ALOHA tasks (`aloha_transfer_cube`, `aloha_insertion`) on the original
+//!   ViperX 300s scenes from the `gym-aloha` wheel: 6-DoF IK, contact-based reward stages, ACT's experts.
 //! - [`bench`] — the expert success sweep and collection throughput (examples `sweep`, `bench`).
 //!
 //! Building needs MuJoCo 3.17.0's `libmujoco.so` (the release `mujoco-rs` 7.0.0 binds), which
@@ -31,6 +33,7 @@
 //! touch it (see [`physics`]), and only the fingers collide (with graspable things), so arm links pass
 //! through furniture and "close" tasks push through a grasped handle.
 
+pub mod aloha;
 pub mod arm;
 pub mod bench;
 pub mod collect;

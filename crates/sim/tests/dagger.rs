@@ -23,6 +23,7 @@ fn config(out: std::path::PathBuf, window: usize) -> DaggerConfig {
         window,
         recovery_frames: 10,
         execute_steps: 4,
+        ensemble: None,
         image_size: 16,
         policy_seed: 0,
         out,
@@ -83,15 +84,26 @@ fn off_demo(demo: &[[Vector3<f64>; 2]], x: &[Vector3<f64>; 2]) -> (f64, usize) {
 
 #[test]
 fn takeovers_of_the_expert_itself_continue_its_demonstration() {
-    let dir = tempfile::tempdir().unwrap();
+    // Executed a few steps a chunk, or ensembled over every frame's chunk as `eval` does (whose alignment of
+    // steps to frames `eval.rs`'s ensembling test checks).
+    for ensemble in [None, Some(0.01)] {
+        let dir = tempfile::tempdir().unwrap();
+        expert_takeovers_continue_the_demonstration(DaggerConfig {
+            ensemble,
+            ..config(dir.path().join("d"), 0)
+        });
+    }
+}
+
+fn expert_takeovers_continue_the_demonstration(cfg: DaggerConfig) {
     let demo = demo();
     let mut policy = ExpertPolicy::new(4);
-    let s = collect_dagger(&config(dir.path().join("d"), 0), &mut policy, &mut |_, _, _| {}).unwrap();
+    let s = collect_dagger(&cfg, &mut policy, &mut |_, _, _| {}).unwrap();
     // Every takeover succeeds, up to the frame where the expert has solved the task on its own.
     assert_eq!(s.skipped, 0, "{s:?}");
     assert!(s.episodes >= 2 && s.solved_by_policy <= 1, "{s:?}");
     assert!(s.mean_offset < 1e-4, "{s:?}");
-    let ds = LeRobotDataset::open(dir.path().join("d")).unwrap();
+    let ds = LeRobotDataset::open(&cfg.out).unwrap();
     for i in 0..ds.len() {
         let ep = positions(&ds, i);
         // Recorded to the end: the rest of the demonstration, frame for frame.

@@ -347,6 +347,10 @@ pub struct TrainRecipe {
     /// Steps per chunk (default: the preset's).
     #[serde(default)]
     pub horizon: Option<usize>,
+    /// Side of the square views of a fresh policy (default: the preset's; a multiple of the vision tower's
+    /// patch × merge, 28). A chain must agree with its init checkpoint.
+    #[serde(default)]
+    pub image_size: Option<usize>,
     /// The stage's supervised components.
     #[serde(default = "all")]
     pub supervise: ComponentSet,

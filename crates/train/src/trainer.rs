@@ -448,6 +448,16 @@ impl Trainer {
         let mut cfg = preset_config(&recipe.preset)?;
         cfg.state_input = recipe.state_input.unwrap_or(false);
         let mut bundle = PolicyBundle::init_lora(cfg, recipe.init.vlm.as_deref(), lora, recipe.seed, device)?;
+        if let Some(size) = recipe.image_size {
+            let v = &bundle.policy.vlm.config().vision;
+            let unit = v.patch_size * v.spatial_merge_size;
+            if size == 0 || !size.is_multiple_of(unit) {
+                return Err(TrainError::Config(format!(
+                    "image_size {size} must be a positive multiple of the vision tower's patch × merge ({unit})"
+                )));
+            }
+            bundle.policy.cfg.image_size = size;
+        }
         let cfg = &mut bundle.policy.cfg;
         cfg.action_hz = recipe.action_hz;
         if let Some(a) = recipe.suffix_attention {
@@ -496,6 +506,11 @@ impl Trainer {
             && k != cfg.horizon
         {
             return Err(mismatch("horizon", k.to_string(), cfg.horizon.to_string()));
+        }
+        if let Some(s) = recipe.image_size
+            && s != cfg.image_size
+        {
+            return Err(mismatch("image_size", s.to_string(), cfg.image_size.to_string()));
         }
         Ok(())
     }

@@ -205,6 +205,56 @@ fn a_run_folder_with_checkpoints_needs_resume() {
 }
 
 #[test]
+fn a_fresh_policy_takes_the_recipes_image_size_and_its_chain_must_keep_it() {
+    let d = data();
+    let stage2 = recipes().join("stage2_cotrain.toml");
+    let fresh = |out: &str, size: &str| {
+        let o = tiny(
+            &d,
+            out,
+            &[&d.robot],
+            &["steps=1".into(), FROM_VLM.into(), format!("image_size={size}")],
+        );
+        TrainRecipe::load(&stage2, &o).unwrap()
+    };
+    let r = fresh("img84", "84");
+    Trainer::new(r.clone(), &single(), false)
+        .unwrap()
+        .run(&ProgressBar::hidden())
+        .unwrap();
+    let ckpt = resolve_checkpoint(&r.out).unwrap();
+    let trained = bridgevla_model::policy::PolicyBundle::load(&ckpt, &candle_core::Device::Cpu).unwrap();
+    assert_eq!(trained.policy.cfg.image_size, 84, "the preset's is 56");
+
+    // Not a multiple of the vision tower's 14 px patches merged 2 × 2.
+    let err = Trainer::new(fresh("img50", "50"), &single(), false)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("image_size 50") && err.contains("(28)"), "{err}");
+
+    // A stage started from the 84 px policy cannot change its views' size.
+    let o = tiny(
+        &d,
+        "img_chain",
+        &[&d.robot],
+        &[
+            "steps=1".into(),
+            format!("init.checkpoint={:?}", ckpt.display().to_string()),
+            "image_size=56".into(),
+        ],
+    );
+    let err = Trainer::new(TrainRecipe::load(&stage2, &o).unwrap(), &single(), false)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("the recipe's image_size is 56 but the policy's is 84"),
+        "{err}"
+    );
+}
+
+#[test]
 fn ranks_that_would_resume_from_different_steps_refuse_to_train() {
     let d = data();
     let recipe = |out: &str| {

@@ -6,9 +6,10 @@ use std::process::ExitCode;
 use anyhow::Context;
 use bridgevla_model::policy::InpaintMask;
 use bridgevla_pipeline::CheckpointPolicy;
+use bridgevla_pipeline::collect::collect_with_bar as collect_demos_with_bar;
 use bridgevla_pipeline::dagger::collect_with_bar;
 use bridgevla_pipeline::evaluate::evaluate_with_bar;
-use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE, collect};
+use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE};
 use bridgevla_sim::dagger::DaggerConfig;
 use bridgevla_sim::eval::{EvalConfig, Protocol};
 use bridgevla_sim::perturb::Perturb;
@@ -29,7 +30,18 @@ pub fn run(cmd: SimCommand) -> anyhow::Result<ExitCode> {
     }
 }
 
+fn check_ensemble(m: Option<f64>) -> anyhow::Result<()> {
+    if let Some(m) = m {
+        anyhow::ensure!(
+            m.is_finite() && m >= 0.0,
+            "--ensemble must be a finite number ≥ 0, got {m}"
+        );
+    }
+    Ok(())
+}
+
 fn dagger_cmd(a: DaggerArgs) -> anyhow::Result<ExitCode> {
+    check_ensemble(a.ensemble)?;
     let r = &a.runs;
     let cfg = DaggerConfig {
         tasks: TaskKind::parse_list(&r.tasks.join(",")).context("--tasks")?,
@@ -39,6 +51,7 @@ fn dagger_cmd(a: DaggerArgs) -> anyhow::Result<ExitCode> {
         window: a.window,
         recovery_frames: a.recovery_frames,
         execute_steps: a.execute_steps,
+        ensemble: a.ensemble,
         image_size: SIM_S_SIZE,
         policy_seed: a.policy_seed,
         out: r.out.clone(),
@@ -89,7 +102,8 @@ fn collect_cmd(a: CollectArgs) -> anyhow::Result<ExitCode> {
             ..Perturb::default()
         }),
     };
-    let summary = collect(&cfg).with_context(|| format!("collecting into {}", r.out.display()))?;
+    let summary = collect_demos_with_bar(&cfg, "sim collect")
+        .with_context(|| format!("collecting into {}", r.out.display()))?;
     println!("{}", serde_json::to_string(&summary)?);
     Ok(ExitCode::SUCCESS)
 }
@@ -101,11 +115,8 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
             "--noise-scale must be a finite number ≥ 0, got {s}"
         );
     }
-    if let Some(m) = a.ensemble {
-        anyhow::ensure!(
-            m.is_finite() && m >= 0.0,
-            "--ensemble must be a finite number ≥ 0, got {m}"
-        );
+    check_ensemble(a.ensemble)?;
+    if a.ensemble.is_some() {
         anyhow::ensure!(
             a.inpaint == EvalInpaint::None,
             "--ensemble and --inpaint are two ways of joining chunks: choose one"
