@@ -252,3 +252,38 @@ fn bench_memory_prints_its_prediction_as_the_last_line() {
     assert!(!bad.status.success());
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--world-size"));
 }
+
+/// ALOHA tasks (50 Hz) and the benchmark's (15 Hz) cannot share one dataset or evaluation run.
+#[test]
+fn mixing_aloha_and_benchmark_tasks_is_refused_with_the_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().to_str().unwrap();
+    for args in [
+        &[
+            "sim",
+            "collect",
+            "--embodiment",
+            "robot",
+            "--tasks",
+            "aloha_transfer_cube,open_drawer",
+            "--episodes",
+            "1",
+            "--out",
+            out_dir,
+        ][..],
+        &[
+            "eval",
+            "--checkpoint",
+            "expert",
+            "--tasks",
+            "open_drawer,aloha_insertion",
+            "--out",
+            out_dir,
+        ][..],
+    ] {
+        let out = bridgevla(args);
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("different rates"), "{args:?}: {err}");
+    }
+}

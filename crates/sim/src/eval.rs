@@ -156,7 +156,7 @@ pub struct EvalReport {
     pub trials: Vec<TrialResult>,
 }
 
-fn summarize(name: &str, group: &str, rows: &[&TrialResult]) -> Result<Summary> {
+pub(crate) fn summarize(name: &str, group: &str, rows: &[&TrialResult]) -> Result<Summary> {
     let n = rows.len().max(1) as f64;
     let successes = rows.iter().filter(|r| r.success).count();
     Ok(Summary {

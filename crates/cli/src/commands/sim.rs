@@ -9,6 +9,10 @@ use bridgevla_pipeline::CheckpointPolicy;
 use bridgevla_pipeline::collect::collect_with_bar as collect_demos_with_bar;
 use bridgevla_pipeline::dagger::collect_with_bar;
 use bridgevla_pipeline::evaluate::evaluate_with_bar;
+use bridgevla_pipeline::progress::{Phase, train_bar};
+use bridgevla_sim::aloha::collect::AlohaCollectConfig;
+use bridgevla_sim::aloha::eval::{AlohaEvalConfig, AlohaExpert};
+use bridgevla_sim::aloha::{AlohaTask, AssetDir};
 use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE};
 use bridgevla_sim::dagger::DaggerConfig;
 use bridgevla_sim::eval::{EvalConfig, Protocol};
@@ -81,7 +85,68 @@ fn vl_cmd(a: VlArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// The ALOHA tasks of a `--tasks` list, if it names any: `None` when it names none, an error when it
+/// mixes them with the benchmark's (the two run at different rates — 50 vs 15 Hz — and a LeRobot
+/// dataset has one fps).
+fn aloha_tasks(names: &[String]) -> anyhow::Result<Option<Vec<AlohaTask>>> {
+    let names: Vec<&str> = names
+        .iter()
+        .flat_map(|n| n.split(','))
+        .map(str::trim)
+        .filter(|n| !n.is_empty())
+        .collect();
+    let (aloha, ours): (Vec<&str>, Vec<&str>) = names.iter().partition(|n| n.starts_with("aloha_"));
+    if aloha.is_empty() {
+        return Ok(None);
+    }
+    anyhow::ensure!(
+        ours.is_empty(),
+        "--tasks mixes ALOHA tasks ({}) with the benchmark's ({}): they run at different rates (50 vs 15 Hz), \
+         so run them separately",
+        aloha.join(","),
+        ours.join(",")
+    );
+    let tasks = aloha
+        .iter()
+        .map(|n| n.parse::<AlohaTask>())
+        .collect::<Result<Vec<_>, _>>()
+        .context("--tasks")?;
+    Ok(Some(tasks))
+}
+
+fn collect_aloha(a: &CollectArgs, tasks: Vec<AlohaTask>) -> anyhow::Result<ExitCode> {
+    anyhow::ensure!(
+        matches!(a.embodiment, Embodiment::Robot),
+        "the ALOHA tasks are robot-only: use --embodiment robot"
+    );
+    anyhow::ensure!(!a.perturb, "--perturb is not available for the ALOHA tasks");
+    let r = &a.runs;
+    let cfg = AlohaCollectConfig {
+        tasks,
+        episodes: r.episodes,
+        seed: r.seed,
+        out: r.out.clone(),
+        image_size: SIM_S_SIZE,
+        assets: AssetDir::locate(),
+    };
+    let phase = Phase::bar("sim collect", train_bar("sim collect"));
+    let summary = bridgevla_sim::aloha::collect::collect(&cfg, &mut |done, total, skipped| {
+        phase.show(
+            done,
+            total,
+            format!("episodes · {skipped} failed expert runs skipped"),
+        );
+    })
+    .with_context(|| format!("collecting into {}", r.out.display()))?;
+    phase.finish_and_clear();
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(ExitCode::SUCCESS)
+}
+
 fn collect_cmd(a: CollectArgs) -> anyhow::Result<ExitCode> {
+    if let Some(tasks) = aloha_tasks(&a.runs.tasks)? {
+        return collect_aloha(&a, tasks);
+    }
     let r = &a.runs;
     let tasks = TaskKind::parse_list(&r.tasks.join(",")).context("--tasks")?;
     let embodiment = match a.embodiment {
@@ -121,6 +186,9 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
             a.inpaint == EvalInpaint::None,
             "--ensemble and --inpaint are two ways of joining chunks: choose one"
         );
+    }
+    if let Some(tasks) = aloha_tasks(&a.tasks)? {
+        return eval_aloha(&a, tasks);
     }
     let tasks = if a.tasks.is_empty() {
         TaskKind::PAPER.to_vec()
@@ -166,6 +234,54 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
         (Box::new(policy), name)
     };
     let report = evaluate_with_bar(&cfg, policy.as_mut(), "eval").context("evaluating")?;
+    report
+        .write(&a.out, &name, &name)
+        .with_context(|| format!("writing {}", a.out.display()))?;
+    println!("{}", report.to_markdown());
+    if a.json {
+        println!("{}", serde_json::to_string(&report.to_json())?);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `bridgevla eval` on the ALOHA tasks: the scripted expert only for now, because a checkpoint's
+/// `Policy::reset` takes the benchmark's scenes (see `bridgevla_sim::aloha::eval`).
+fn eval_aloha(a: &EvalArgs, tasks: Vec<AlohaTask>) -> anyhow::Result<ExitCode> {
+    anyhow::ensure!(
+        a.checkpoint.as_os_str() == "expert",
+        "the ALOHA tasks are evaluated with --checkpoint expert only for now (a checkpoint policy has no \
+         ALOHA reset yet)"
+    );
+    anyhow::ensure!(
+        a.ensemble.is_none() && a.inpaint == EvalInpaint::None,
+        "--ensemble and --inpaint are not available for the ALOHA tasks"
+    );
+    anyhow::ensure!(
+        !(a.strips || a.videos || a.traces),
+        "--strips, --videos and --traces are not available for the ALOHA tasks"
+    );
+    let cfg = AlohaEvalConfig {
+        tasks,
+        trials: a.trials,
+        layout_seed: a.layout_seed,
+        protocol: match a.protocol {
+            EvalProtocol::Random => Protocol::Random,
+            EvalProtocol::Paper => Protocol::Paper,
+            EvalProtocol::Train => Protocol::Train,
+        },
+        execute_steps: a.execute_steps,
+        image_size: SIM_S_SIZE,
+        seed: a.seed,
+        assets: AssetDir::locate(),
+    };
+    let name = "expert".to_string();
+    let phase = Phase::bar("eval", train_bar("eval"));
+    let report = bridgevla_sim::aloha::eval::evaluate(&cfg, &mut AlohaExpert::new(16), &mut |done, total| {
+        let succeeded = done.iter().filter(|t| t.success).count();
+        phase.show(done.len(), total, format!("trials · {succeeded} succeeded"));
+    })
+    .context("evaluating")?;
+    phase.finish_and_clear();
     report
         .write(&a.out, &name, &name)
         .with_context(|| format!("writing {}", a.out.display()))?;

@@ -14,6 +14,9 @@
 //! - [`rollout`] — closed-loop episodes through the policy interface (relative `eef6d` chunks executed
 //!   as world targets), with ACT's expert as one actor ([`rollout::ExpertChunks`]) and its success sweep
 //!   ([`rollout::expert_sweep`]; example `aloha_sweep`).
+//! - [`collect`] — the expert's episodes as a 50 fps LeRobot robot dataset (`sim collect`); [`eval`] —
+//!   closed-loop trials on held-out initial states ([`AlohaSetup::heldout`]) into the benchmark's
+//!   [`crate::eval::EvalReport`] (`bridgevla eval`).
 //! - [`render::AlohaRenderer`] — the original `top` camera and the two wrist cameras (`left_wrist`,
 //!   `right_wrist`), the views in SPEC order (head, left wrist, right wrist).
 //!
@@ -26,6 +29,8 @@
 //! ```
 
 pub mod assets;
+pub mod collect;
+pub mod eval;
 pub mod render;
 pub mod rollout;
 pub mod sim;

@@ -71,6 +71,11 @@ impl AlohaRenderer {
         })
     }
 
+    /// (width, height) of every view.
+    pub fn size(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+
     /// View `i` (0 = top, 1 = left wrist, 2 = right wrist) of the current state.
     pub fn render(&mut self, sim: &mut AlohaSim, i: usize) -> Result<Rgb> {
         self.inner.set_camera(MjvCamera::new_fixed(self.cameras[i]));

@@ -91,7 +91,7 @@ impl ExpertChunks {
 }
 
 /// MuJoCo's world pose of camera `cam` (MuJoCo axes: looking along −z).
-fn camera_pose(sim: &super::AlohaSim, cam: usize) -> Isometry3<f64> {
+pub(crate) fn camera_pose(sim: &super::AlohaSim, cam: usize) -> Isometry3<f64> {
     let p = sim.data().cam_xpos()[cam];
     let m = sim.data().cam_xmat()[cam];
     let r = Rotation3::from_matrix_unchecked(Matrix3::from_row_slice(&m));
@@ -99,6 +99,19 @@ fn camera_pose(sim: &super::AlohaSim, cam: usize) -> Isometry3<f64> {
         Translation3::new(p[0], p[1], p[2]),
         UnitQuaternion::from_rotation_matrix(&r),
     )
+}
+
+/// The id of the `top` camera (the head view).
+pub(crate) fn top_camera(sim: &super::AlohaSim) -> Result<usize> {
+    sim.model()
+        .name_to_id(
+            mujoco_rs::prelude::MjtObjBase::mjOBJ_CAMERA,
+            super::render::CAMERAS[0],
+        )
+        .ok_or_else(|| SimError::MissingName {
+            kind: "camera",
+            name: super::render::CAMERAS[0].to_string(),
+        })
 }
 
 /// Runs one episode of `setup` with `act` choosing the chunks.
@@ -113,16 +126,7 @@ pub fn rollout(
         Some((w, h)) => Some(AlohaRenderer::new(&sim, w, h)?),
         None => None,
     };
-    let top = sim
-        .model()
-        .name_to_id(
-            mujoco_rs::prelude::MjtObjBase::mjOBJ_CAMERA,
-            super::render::CAMERAS[0],
-        )
-        .ok_or_else(|| SimError::MissingName {
-            kind: "camera",
-            name: super::render::CAMERAS[0].to_string(),
-        })?;
+    let top = top_camera(&sim)?;
     let mut stages = Vec::with_capacity(cfg.max_frames);
     'episode: while sim.frame_index() < cfg.max_frames {
         let images = match renderer.as_mut() {

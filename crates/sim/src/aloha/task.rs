@@ -61,9 +61,30 @@ fn sample(rng: &mut SimRng, x: (f64, f64), y: (f64, f64)) -> Isometry3<f64> {
 }
 
 impl AlohaSetup {
+    /// The training initial state of `seed` (what `sim collect --seed` draws).
     pub fn new(task: AlohaTask, seed: u64) -> Self {
         // A per-task stream, so that the same seed gives unrelated layouts across tasks.
-        let mut rng = SimRng::new(seed).fork(0xA10A + task as u64);
+        let rng = SimRng::new(seed).fork(train_salt(task));
+        Self::from_rng(task, seed, rng)
+    }
+
+    /// The held-out initial state of trial `trial` under evaluation layout seed `layout_seed`: the same
+    /// distribution as [`AlohaSetup::new`], on a stream that shares no state with any training seed's
+    /// below 2³² (the guard of the benchmark's `LayoutMode::Heldout`, for ALOHA's few draws), so an
+    /// evaluation never replays a collected episode's layout. `seed` is then `layout_seed`.
+    pub fn heldout(task: AlohaTask, layout_seed: u64, trial: u64) -> Self {
+        let mut h = SimRng::new(layout_seed)
+            .fork(HELDOUT_DOMAIN)
+            .fork(trial)
+            .fork(train_salt(task))
+            .next_u64();
+        while !clear_of_training(h) {
+            h = SimRng::from_fork_state(h).next_u64();
+        }
+        Self::from_rng(task, layout_seed, SimRng::from_fork_state(h))
+    }
+
+    fn from_rng(task: AlohaTask, seed: u64, mut rng: SimRng) -> Self {
         let objects = match task {
             AlohaTask::TransferCube => vec![sample(&mut rng, (0.0, 0.2), (0.4, 0.6))],
             AlohaTask::Insertion => vec![
@@ -157,6 +178,30 @@ impl AlohaSetup {
             .collect();
         Plan { frames }
     }
+}
+
+/// The salt of a task's training stream (`SimRng::new(seed).fork(salt)`).
+fn train_salt(task: AlohaTask) -> u64 {
+    0xA10A + task as u64
+}
+
+/// Separates the held-out stream's hashing from every other use of `SimRng::new(seed)`.
+const HELDOUT_DOMAIN: u64 = 0x414C_4F48_4148_4C44;
+
+/// Draws either way within which a held-out stream must not meet a training stream: a layout takes at
+/// most 4 (insertion), plus the one `fork` discards.
+const GUARD_DRAWS: i64 = 16;
+
+/// Whether a stream from raw state `h` shares no state, within [`GUARD_DRAWS`], with the training stream
+/// of any seed below 2³² of either task (collection counts seeds up from small integers).
+fn clear_of_training(h: u64) -> bool {
+    use crate::rng::{GOLDEN, SEED_XOR};
+    (-GUARD_DRAWS..=GUARD_DRAWS).all(|d| {
+        let s = h.wrapping_add((d as u64).wrapping_mul(GOLDEN));
+        AlohaTask::ALL
+            .iter()
+            .all(|&t| s ^ SEED_XOR ^ train_salt(t).wrapping_mul(GOLDEN) >= 1 << 32)
+    })
 }
 
 /// An ACT waypoint: frame time (50 Hz), end-effector pose, gripper open (ACT's 1) or closed (0).

@@ -1,0 +1,200 @@
+//! ALOHA expert episodes as LeRobot v3.0 robot datasets (`bridgevla sim collect --tasks aloha_*`),
+//! through the same [`Episode`] and writer as the benchmark's [`crate::collect`].
+//!
+//! Per frame t (50 Hz, [`FRAME_HZ`]; frame 0 is the initial state, frame j+1 the state after the expert's
+//! j-th command, so an episode has [`EPISODE_FRAMES`] + 1 frames):
+//! - `head_camera`: the `top` camera's `T_wc` in OpenCV axes (`T_mujoco · diag(1, −1, −1, 1)`, SPEC §1);
+//! - `left_wrist` / `right_wrist`: the reached world poses of the `aloha_eef_l` / `aloha_eef_r` sites;
+//! - `gripper` [left, right] ∈ {0, 1} (1 = closed);
+//! - images `H × W × 3` u8 when `image_size > 0`: top (as `observation.images.head`), left wrist, right
+//!   wrist; head intrinsics from the `top` camera's field of view.
+//!
+//!
+//! The instruction is [`AlohaTask::instruction`], the prompt the evaluation's rollouts give a policy.
+//!
+//! ```
+//! use bridgevla_sim::aloha::collect::COLLECTED_FRAMES;
+//! assert_eq!(COLLECTED_FRAMES, 401); // 8 s at 50 Hz, plus the initial state
+//! ```
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use bridgevla_data::episode::{Episode, FrameSource, Intrinsics, View};
+use bridgevla_data::image::RgbImage;
+use bridgevla_data::lerobot::writer::{DatasetMeta, LeRobotWriter};
+
+use super::AlohaTask;
+use super::assets::AssetDir;
+use super::render::AlohaRenderer;
+use super::rollout::{camera_pose, top_camera};
+use super::sim::{AlohaSim, FRAME_HZ};
+use super::task::{AlohaSetup, EPISODE_FRAMES, MAX_STAGE};
+use crate::collect::{CollectSummary, pose_row, write_err};
+use crate::error::{Result, SimError};
+use crate::geom::mujoco_to_opencv;
+use crate::render::{Rgb, intrinsics};
+
+/// Settings of an ALOHA `sim collect`.
+#[derive(Debug, Clone)]
+pub struct AlohaCollectConfig {
+    pub tasks: Vec<AlohaTask>,
+    /// Episodes per task.
+    pub episodes: usize,
+    /// First seed; episode i of a task uses training seed `seed + i` (failed expert runs are skipped and
+    /// replaced by the next seed).
+    pub seed: u64,
+    pub out: PathBuf,
+    /// Image size (square); 0 disables rendering (poses only).
+    pub image_size: u32,
+    pub assets: AssetDir,
+}
+
+/// One recorded expert episode.
+#[derive(Debug, Clone)]
+pub struct AlohaRecorded {
+    pub task: AlohaTask,
+    pub seed: u64,
+    pub episode: Episode,
+    /// Stage after every command (frames 1..).
+    pub stages: Vec<u8>,
+    pub success: bool,
+}
+
+fn to_image(r: Rgb) -> RgbImage {
+    RgbImage {
+        width: r.width as usize,
+        height: r.height as usize,
+        data: r.pixels,
+    }
+}
+
+/// Runs ACT's scripted expert of `task` on training seed `seed` (its plan executed frame by frame, as
+/// [`super::run_expert`]) and records it; renders when `renderer` is given.
+pub fn record_episode(
+    task: AlohaTask,
+    seed: u64,
+    dir: &AssetDir,
+    mut renderer: Option<&mut AlohaRenderer>,
+) -> Result<AlohaRecorded> {
+    let setup = AlohaSetup::new(task, seed);
+    let mut sim = setup.sim(dir)?;
+    let plan = setup.plan(&sim);
+    let top = top_camera(&sim)?;
+    let mut ep = Episode::new(
+        crate::collect::source_kind(crate::scene::Embodiment::Robot),
+        FRAME_HZ,
+        setup.instruction.clone(),
+    );
+    if let Some(r) = renderer.as_deref() {
+        let (w, h) = r.size();
+        let fovy = sim.model().cam_fovy()[top];
+        let k = intrinsics(fovy, w, h);
+        ep.head_intrinsics = Some(Intrinsics {
+            fx: k[0],
+            fy: k[1],
+            cx: k[2],
+            cy: k[3],
+            width: w,
+            height: h,
+        });
+    }
+    let mut gripper = Vec::with_capacity(plan.len() + 1);
+    let mut views: [Vec<RgbImage>; 3] = Default::default();
+    let mut stages = Vec::with_capacity(plan.len());
+    let mut record = |sim: &mut AlohaSim, ep: &mut Episode| -> Result<()> {
+        let eef = sim.eef_poses();
+        ep.push_frame(
+            pose_row(&mujoco_to_opencv(&camera_pose(sim, top))),
+            pose_row(&eef[0]),
+            pose_row(&eef[1]),
+        );
+        let g = sim.grip();
+        gripper.push([g[0] as u8 as f32, g[1] as u8 as f32]);
+        if let Some(r) = renderer.as_deref_mut() {
+            for (v, img) in views.iter_mut().zip(r.render_all(sim)?) {
+                v.push(to_image(img));
+            }
+        }
+        Ok(())
+    };
+    record(&mut sim, &mut ep)?;
+    for f in &plan.frames {
+        sim.frame(f.pose, f.grip);
+        stages.push(sim.stage());
+        record(&mut sim, &mut ep)?;
+    }
+    ep.gripper = Some(gripper);
+    for (view, frames) in View::ALL.into_iter().zip(views) {
+        if !frames.is_empty() {
+            ep.cameras
+                .set(view, Some(FrameSource::Decoded(Arc::from(frames))));
+        }
+    }
+    // ACT's success: stage 4 reached at some frame.
+    let success = stages.iter().any(|&s| s >= MAX_STAGE);
+    Ok(AlohaRecorded {
+        task,
+        seed,
+        episode: ep,
+        stages,
+        success,
+    })
+}
+
+/// Collects `episodes` successful expert episodes per task into one 50 fps LeRobot dataset at `out`,
+/// calling `progress(written, total, skipped)` after every expert run.
+pub fn collect(
+    cfg: &AlohaCollectConfig,
+    progress: &mut dyn FnMut(usize, usize, usize),
+) -> Result<CollectSummary> {
+    let start = std::time::Instant::now();
+    let meta = DatasetMeta::new(
+        crate::collect::source_kind(crate::scene::Embodiment::Robot),
+        FRAME_HZ,
+    );
+    let mut writer = LeRobotWriter::create(&cfg.out, &meta).map_err(write_err(&cfg.out))?;
+    let mut renderer = None;
+    let (mut episodes, mut frames, mut skipped) = (0, 0, 0);
+    for &task in &cfg.tasks {
+        let mut seed = cfg.seed;
+        let mut done = 0;
+        while done < cfg.episodes {
+            if skipped > 10 * cfg.episodes.max(1) * cfg.tasks.len() {
+                return Err(SimError::Invalid {
+                    op: "collect",
+                    message: format!("the {task} expert keeps failing"),
+                });
+            }
+            // One renderer for every task: both scenes share the arms and cameras' buffers.
+            if renderer.is_none() && cfg.image_size > 0 {
+                let probe = AlohaSetup::new(task, seed).sim(&cfg.assets)?;
+                renderer = Some(AlohaRenderer::new(&probe, cfg.image_size, cfg.image_size)?);
+            }
+            let rec = record_episode(task, seed, &cfg.assets, renderer.as_mut())?;
+            seed += 1;
+            if rec.success {
+                writer.write_episode(&rec.episode).map_err(write_err(&cfg.out))?;
+                frames += rec.episode.len();
+                episodes += 1;
+                done += 1;
+            } else {
+                skipped += 1;
+            }
+            progress(episodes, cfg.episodes * cfg.tasks.len(), skipped);
+        }
+    }
+    writer.finish().map_err(write_err(&cfg.out))?;
+    let seconds = start.elapsed().as_secs_f64();
+    Ok(CollectSummary {
+        episodes,
+        frames,
+        skipped,
+        seconds,
+        episodes_per_s: episodes as f64 / seconds.max(1e-9),
+        out: cfg.out.clone(),
+    })
+}
+
+/// `EPISODE_FRAMES + 1`: frames of every collected episode.
+pub const COLLECTED_FRAMES: usize = EPISODE_FRAMES + 1;
