@@ -340,56 +340,89 @@ pub fn collect_with_progress(
             });
         }
     }
-    let start = std::time::Instant::now();
     let meta = DatasetMeta::new(source_kind(cfg.embodiment), FRAME_HZ);
-    let mut writer = LeRobotWriter::create(&cfg.out, &meta).map_err(write_err(&cfg.out))?;
     let mut renderer = None;
-    let (mut episodes, mut frames, mut skipped) = (0, 0, 0);
-    for &task in &cfg.tasks {
-        let mut seed = cfg.seed;
-        let mut done = 0;
-        while done < cfg.episodes {
-            if skipped > 10 * cfg.episodes.max(1) * cfg.tasks.len() {
-                return Err(SimError::Invalid {
-                    op: "collect",
-                    message: format!("the {task} expert keeps failing"),
-                });
-            }
-            if renderer.is_none() && cfg.image_size > 0 {
-                let probe = Sim::with_offscreen(
-                    &Setup::new(task, cfg.embodiment, LayoutMode::Train { seed }).layout,
-                    cfg.image_size,
-                    cfg.image_size,
-                )?;
-                renderer = Some(Renderer::new(&probe, cfg.image_size, cfg.image_size)?);
-            }
-            let opts = RecordOptions {
-                perturb: cfg.perturb,
-                ..RecordOptions::default()
-            };
-            let rec = record_episode_with(task, cfg.embodiment, seed, renderer.as_mut(), opts)?;
-            seed += 1;
-            if rec.success {
-                writer.write_episode(&rec.episode).map_err(write_err(&cfg.out))?;
-                frames += rec.episode.len();
-                episodes += 1;
-                done += 1;
-            } else {
-                skipped += 1;
-            }
-            progress(episodes, cfg.episodes * cfg.tasks.len(), skipped);
+    let runs = Runs {
+        tasks: &cfg.tasks,
+        episodes: cfg.episodes,
+        seed: cfg.seed,
+        out: &cfg.out,
+    };
+    runs.collect(&meta, progress, &mut |task, seed| {
+        if renderer.is_none() && cfg.image_size > 0 {
+            let probe = Sim::with_offscreen(
+                &Setup::new(task, cfg.embodiment, LayoutMode::Train { seed }).layout,
+                cfg.image_size,
+                cfg.image_size,
+            )?;
+            renderer = Some(Renderer::new(&probe, cfg.image_size, cfg.image_size)?);
         }
-    }
-    writer.finish().map_err(write_err(&cfg.out))?;
-    let seconds = start.elapsed().as_secs_f64();
-    Ok(CollectSummary {
-        episodes,
-        frames,
-        skipped,
-        seconds,
-        episodes_per_s: episodes as f64 / seconds.max(1e-9),
-        out: cfg.out.clone(),
+        let opts = RecordOptions {
+            perturb: cfg.perturb,
+            ..RecordOptions::default()
+        };
+        let rec = record_episode_with(task, cfg.embodiment, seed, renderer.as_mut(), opts)?;
+        Ok(rec.success.then_some(rec.episode))
     })
+}
+
+/// Which expert runs a collection makes: `episodes` successful runs of each of `tasks`, on layout seeds
+/// `seed`, `seed + 1`, … (a failed run is skipped and the next seed tried), into one dataset at `out`.
+pub(crate) struct Runs<'a, T> {
+    pub tasks: &'a [T],
+    pub episodes: usize,
+    pub seed: u64,
+    pub out: &'a Path,
+}
+
+impl<T: Copy + std::fmt::Display> Runs<'_, T> {
+    /// The loop every collection shares (ours and the ALOHA scenes'): `run(task, seed)` records one expert
+    /// run, `None` when the expert failed; successful ones are written to a LeRobot dataset with `meta`, and
+    /// `progress(written, total, skipped)` is called after every run.
+    pub(crate) fn collect(
+        &self,
+        meta: &DatasetMeta,
+        progress: &mut dyn FnMut(usize, usize, usize),
+        run: &mut dyn FnMut(T, u64) -> Result<Option<Episode>>,
+    ) -> Result<CollectSummary> {
+        let start = std::time::Instant::now();
+        let mut writer = LeRobotWriter::create(self.out, meta).map_err(write_err(self.out))?;
+        let (mut episodes, mut frames, mut skipped) = (0, 0, 0);
+        for &task in self.tasks {
+            let mut seed = self.seed;
+            let mut done = 0;
+            while done < self.episodes {
+                if skipped > 10 * self.episodes.max(1) * self.tasks.len() {
+                    return Err(SimError::Invalid {
+                        op: "collect",
+                        message: format!("the {task} expert keeps failing"),
+                    });
+                }
+                let episode = run(task, seed)?;
+                seed += 1;
+                match episode {
+                    Some(episode) => {
+                        writer.write_episode(&episode).map_err(write_err(self.out))?;
+                        frames += episode.len();
+                        episodes += 1;
+                        done += 1;
+                    }
+                    None => skipped += 1,
+                }
+                progress(episodes, self.episodes * self.tasks.len(), skipped);
+            }
+        }
+        writer.finish().map_err(write_err(self.out))?;
+        let seconds = start.elapsed().as_secs_f64();
+        Ok(CollectSummary {
+            episodes,
+            frames,
+            skipped,
+            seconds,
+            episodes_per_s: episodes as f64 / seconds.max(1e-9),
+            out: self.out.to_path_buf(),
+        })
+    }
 }
 
 pub(crate) fn write_err(path: &Path) -> impl Fn(bridgevla_data::DataError) -> SimError + '_ {

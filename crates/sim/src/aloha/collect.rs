@@ -22,7 +22,7 @@ use std::sync::Arc;
 
 use bridgevla_data::episode::{Episode, FrameSource, Intrinsics, View};
 use bridgevla_data::image::RgbImage;
-use bridgevla_data::lerobot::writer::{DatasetMeta, LeRobotWriter};
+use bridgevla_data::lerobot::writer::DatasetMeta;
 
 use super::AlohaTask;
 use super::assets::AssetDir;
@@ -30,8 +30,8 @@ use super::render::AlohaRenderer;
 use super::rollout::{camera_pose, top_camera};
 use super::sim::{AlohaSim, FRAME_HZ};
 use super::task::{AlohaSetup, EPISODE_FRAMES, MAX_STAGE};
-use crate::collect::{CollectSummary, pose_row, write_err};
-use crate::error::{Result, SimError};
+use crate::collect::{CollectSummary, Runs, pose_row};
+use crate::error::Result;
 use crate::geom::mujoco_to_opencv;
 use crate::render::{Rgb, intrinsics};
 
@@ -148,51 +148,25 @@ pub fn collect(
     cfg: &AlohaCollectConfig,
     progress: &mut dyn FnMut(usize, usize, usize),
 ) -> Result<CollectSummary> {
-    let start = std::time::Instant::now();
     let meta = DatasetMeta::new(
         crate::collect::source_kind(crate::scene::Embodiment::Robot),
         FRAME_HZ,
     );
-    let mut writer = LeRobotWriter::create(&cfg.out, &meta).map_err(write_err(&cfg.out))?;
     let mut renderer = None;
-    let (mut episodes, mut frames, mut skipped) = (0, 0, 0);
-    for &task in &cfg.tasks {
-        let mut seed = cfg.seed;
-        let mut done = 0;
-        while done < cfg.episodes {
-            if skipped > 10 * cfg.episodes.max(1) * cfg.tasks.len() {
-                return Err(SimError::Invalid {
-                    op: "collect",
-                    message: format!("the {task} expert keeps failing"),
-                });
-            }
-            // One renderer for every task: both scenes share the arms and cameras' buffers.
-            if renderer.is_none() && cfg.image_size > 0 {
-                let probe = AlohaSetup::new(task, seed).sim(&cfg.assets)?;
-                renderer = Some(AlohaRenderer::new(&probe, cfg.image_size, cfg.image_size)?);
-            }
-            let rec = record_episode(task, seed, &cfg.assets, renderer.as_mut())?;
-            seed += 1;
-            if rec.success {
-                writer.write_episode(&rec.episode).map_err(write_err(&cfg.out))?;
-                frames += rec.episode.len();
-                episodes += 1;
-                done += 1;
-            } else {
-                skipped += 1;
-            }
-            progress(episodes, cfg.episodes * cfg.tasks.len(), skipped);
+    let runs = Runs {
+        tasks: &cfg.tasks,
+        episodes: cfg.episodes,
+        seed: cfg.seed,
+        out: &cfg.out,
+    };
+    runs.collect(&meta, progress, &mut |task, seed| {
+        // One renderer for every task: both scenes share the arms and cameras' buffers.
+        if renderer.is_none() && cfg.image_size > 0 {
+            let probe = AlohaSetup::new(task, seed).sim(&cfg.assets)?;
+            renderer = Some(AlohaRenderer::new(&probe, cfg.image_size, cfg.image_size)?);
         }
-    }
-    writer.finish().map_err(write_err(&cfg.out))?;
-    let seconds = start.elapsed().as_secs_f64();
-    Ok(CollectSummary {
-        episodes,
-        frames,
-        skipped,
-        seconds,
-        episodes_per_s: episodes as f64 / seconds.max(1e-9),
-        out: cfg.out.clone(),
+        let rec = record_episode(task, seed, &cfg.assets, renderer.as_mut())?;
+        Ok(rec.success.then_some(rec.episode))
     })
 }
 
