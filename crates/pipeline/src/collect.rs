@@ -111,8 +111,9 @@ impl Tasks {
 }
 
 /// Collects `episodes` episodes per task of `tasks` into `path`, from scratch (whatever an interrupted
-/// collection left there is removed first).
+/// collection left there is removed first), under a progress bar named `phase`.
 fn collect_into(
+    phase: &str,
     path: &Path,
     embodiment: Embodiment,
     tasks: Vec<TaskKind>,
@@ -121,9 +122,6 @@ fn collect_into(
     image_size: u32,
 ) -> Result<CollectSummary> {
     folder::clear(path)?;
-    let name = path
-        .file_name()
-        .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
     let summary = collect_with_bar(
         &CollectConfig {
             embodiment,
@@ -134,7 +132,7 @@ fn collect_into(
             image_size,
             perturb: None,
         },
-        &format!("collect {name}"),
+        phase,
     )
     .map_err(|source| PipelineError::Collect {
         path: path.to_path_buf(),
@@ -145,8 +143,17 @@ fn collect_into(
 
 /// Collects `cfg`'s expert episodes with a progress bar named `phase` (a plain status line off a terminal).
 pub fn collect_with_bar(cfg: &CollectConfig, phase: &str) -> std::result::Result<CollectSummary, SimError> {
+    with_episode_bar(phase, |progress| collect_with_progress(cfg, progress))
+}
+
+/// Runs `work`, a collection that reports `(written, total, skipped)` to the callback it is given, under a
+/// progress bar named `phase` (the ALOHA scenes' collection shares it with ours).
+pub fn with_episode_bar<T>(
+    phase: &str,
+    work: impl FnOnce(&mut dyn FnMut(usize, usize, usize)) -> std::result::Result<T, SimError>,
+) -> std::result::Result<T, SimError> {
     let phase = Phase::bar(phase, train_bar(phase));
-    let summary = collect_with_progress(cfg, &mut |done, total, skipped| {
+    let out = work(&mut |done, total, skipped| {
         phase.show(
             done,
             total,
@@ -154,7 +161,7 @@ pub fn collect_with_bar(cfg: &CollectConfig, phase: &str) -> std::result::Result
         );
     })?;
     phase.finish_and_clear();
-    Ok(summary)
+    Ok(out)
 }
 
 /// Marks `path` complete: its `.done` marker holds the collection's summary.
@@ -182,6 +189,7 @@ pub fn collect_all(out: &OutputFolder, scale: &Scale, timer: &mut Timer) -> Resu
         let tasks = d.tasks.at(scale);
         timer.time(format!("collect {name}"), || {
             let summary = collect_into(
+                &format!("collect {name}"),
                 &path,
                 d.embodiment,
                 tasks,
@@ -262,7 +270,15 @@ pub fn collect_memorise(path: &Path, task: TaskKind, seed: u64, image_size: u32)
     if done_marker(path).exists() {
         return Ok(());
     }
-    let summary = collect_into(path, Embodiment::Robot, vec![task], 1, seed, image_size)?;
+    let summary = collect_into(
+        "collect the memorise episode",
+        path,
+        Embodiment::Robot,
+        vec![task],
+        1,
+        seed,
+        image_size,
+    )?;
     // Trial 0 of `--protocol train` replays the layout of the first attempt: it must have been kept.
     if summary.skipped > 0 {
         return Err(PipelineError::MemoriseLayout { seed });

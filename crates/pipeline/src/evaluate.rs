@@ -5,7 +5,7 @@
 //! rollout strips, which the report shows.
 
 use bridgevla_sim::error::SimError;
-use bridgevla_sim::eval::{EvalConfig, EvalReport, evaluate_with_progress};
+use bridgevla_sim::eval::{EvalConfig, EvalReport, TrialResult, evaluate_with_progress};
 use bridgevla_sim::policy::Policy;
 
 use crate::collect::with_pick_place;
@@ -58,11 +58,20 @@ pub fn evaluate_with_bar(
     policy: &mut dyn Policy,
     phase: &str,
 ) -> std::result::Result<EvalReport, SimError> {
+    with_trial_bar(phase, |progress| evaluate_with_progress(cfg, policy, progress))
+}
+
+/// Runs `work`, an evaluation that reports its trials to the callback it is given, under a progress bar
+/// named `phase` (the ALOHA scenes' evaluation shares it with ours).
+pub fn with_trial_bar<T>(
+    phase: &str,
+    work: impl FnOnce(&mut dyn FnMut(&[TrialResult], usize)) -> std::result::Result<T, SimError>,
+) -> std::result::Result<T, SimError> {
     let phase = Phase::bar(phase, train_bar(phase));
-    let report = evaluate_with_progress(cfg, policy, &mut |done, total| {
+    let out = work(&mut |done, total| {
         let succeeded = done.iter().filter(|t| t.success).count();
         phase.show(done.len(), total, format!("trials · {succeeded} succeeded"));
     })?;
     phase.finish_and_clear();
-    Ok(report)
+    Ok(out)
 }

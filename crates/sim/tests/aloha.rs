@@ -14,19 +14,8 @@ use bridgevla_sim::rng::SimRng;
 use mujoco_rs::prelude::*;
 use nalgebra::{Point3, Vector3};
 
-/// The wheel's assets, or `None` after saying why the calling test skips.
-fn assets(test: &str) -> Option<AssetDir> {
-    let dir = AssetDir::locate();
-    if dir.present() {
-        Some(dir)
-    } else {
-        eprintln!(
-            "SKIPPED {test}: the gym-aloha assets are not at {} (run scripts/setup_aloha.sh or set BRIDGEVLA_ALOHA_DIR)",
-            dir.path().display()
-        );
-        None
-    }
-}
+mod common;
+use common::assets;
 
 #[test]
 fn missing_assets_give_a_typed_error_naming_the_path_and_the_script() {

@@ -11,19 +11,8 @@ use bridgevla_sim::aloha::{AlohaSetup, AlohaTask, AssetDir};
 use bridgevla_sim::eval::Protocol;
 use nalgebra::Vector3;
 
-/// The wheel's assets, or `None` after saying why the calling test skips.
-fn assets(test: &str) -> Option<AssetDir> {
-    let dir = AssetDir::locate();
-    if dir.present() {
-        Some(dir)
-    } else {
-        eprintln!(
-            "SKIPPED {test}: the gym-aloha assets are not at {} (run scripts/setup_aloha.sh or set BRIDGEVLA_ALOHA_DIR)",
-            dir.path().display()
-        );
-        None
-    }
-}
+mod common;
+use common::assets;
 
 fn collect_one(dir: &AssetDir, task: AlohaTask, image_size: u32) -> (tempfile::TempDir, LeRobotDataset) {
     let out = tempfile::tempdir().unwrap();

@@ -6,16 +6,15 @@ use std::process::ExitCode;
 use anyhow::Context;
 use bridgevla_model::policy::InpaintMask;
 use bridgevla_pipeline::CheckpointPolicy;
-use bridgevla_pipeline::collect::collect_with_bar as collect_demos_with_bar;
+use bridgevla_pipeline::collect::{collect_with_bar as collect_demos_with_bar, with_episode_bar};
 use bridgevla_pipeline::dagger::collect_with_bar;
-use bridgevla_pipeline::evaluate::evaluate_with_bar;
-use bridgevla_pipeline::progress::{Phase, train_bar};
+use bridgevla_pipeline::evaluate::{evaluate_with_bar, with_trial_bar};
 use bridgevla_sim::aloha::collect::AlohaCollectConfig;
 use bridgevla_sim::aloha::eval::{AlohaEvalConfig, AlohaExpert};
 use bridgevla_sim::aloha::{AlohaTask, AssetDir};
 use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE};
 use bridgevla_sim::dagger::DaggerConfig;
-use bridgevla_sim::eval::{EvalConfig, Protocol};
+use bridgevla_sim::eval::{EvalConfig, EvalReport, Protocol};
 use bridgevla_sim::perturb::Perturb;
 use bridgevla_sim::policy::{ExpertPolicy, Policy};
 use bridgevla_sim::scene::Embodiment as SimEmbodiment;
@@ -129,16 +128,10 @@ fn collect_aloha(a: &CollectArgs, tasks: Vec<AlohaTask>) -> anyhow::Result<ExitC
         image_size: SIM_S_SIZE,
         assets: AssetDir::locate(),
     };
-    let phase = Phase::bar("sim collect", train_bar("sim collect"));
-    let summary = bridgevla_sim::aloha::collect::collect(&cfg, &mut |done, total, skipped| {
-        phase.show(
-            done,
-            total,
-            format!("episodes · {skipped} failed expert runs skipped"),
-        );
+    let summary = with_episode_bar("sim collect", |progress| {
+        bridgevla_sim::aloha::collect::collect(&cfg, progress)
     })
     .with_context(|| format!("collecting into {}", r.out.display()))?;
-    phase.finish_and_clear();
     println!("{}", serde_json::to_string(&summary)?);
     Ok(ExitCode::SUCCESS)
 }
@@ -199,11 +192,7 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
         tasks,
         trials: a.trials,
         layout_seed: a.layout_seed,
-        protocol: match a.protocol {
-            EvalProtocol::Random => Protocol::Random,
-            EvalProtocol::Paper => Protocol::Paper,
-            EvalProtocol::Train => Protocol::Train,
-        },
+        protocol: protocol(a.protocol),
         execute_steps: a.execute_steps,
         strips: a.strips.then(|| a.out.join("strips")),
         videos: a.videos.then(|| a.out.join("videos")),
@@ -234,8 +223,21 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
         (Box::new(policy), name)
     };
     let report = evaluate_with_bar(&cfg, policy.as_mut(), "eval").context("evaluating")?;
+    write_report(&a, &name, &report)
+}
+
+fn protocol(p: EvalProtocol) -> Protocol {
+    match p {
+        EvalProtocol::Random => Protocol::Random,
+        EvalProtocol::Paper => Protocol::Paper,
+        EvalProtocol::Train => Protocol::Train,
+    }
+}
+
+/// Writes `report` into `--out` and prints it (and its JSON with `--json`).
+fn write_report(a: &EvalArgs, name: &str, report: &EvalReport) -> anyhow::Result<ExitCode> {
     report
-        .write(&a.out, &name, &name)
+        .write(&a.out, name, name)
         .with_context(|| format!("writing {}", a.out.display()))?;
     println!("{}", report.to_markdown());
     if a.json {
@@ -264,30 +266,15 @@ fn eval_aloha(a: &EvalArgs, tasks: Vec<AlohaTask>) -> anyhow::Result<ExitCode> {
         tasks,
         trials: a.trials,
         layout_seed: a.layout_seed,
-        protocol: match a.protocol {
-            EvalProtocol::Random => Protocol::Random,
-            EvalProtocol::Paper => Protocol::Paper,
-            EvalProtocol::Train => Protocol::Train,
-        },
+        protocol: protocol(a.protocol),
         execute_steps: a.execute_steps,
         image_size: SIM_S_SIZE,
         seed: a.seed,
         assets: AssetDir::locate(),
     };
-    let name = "expert".to_string();
-    let phase = Phase::bar("eval", train_bar("eval"));
-    let report = bridgevla_sim::aloha::eval::evaluate(&cfg, &mut AlohaExpert::new(16), &mut |done, total| {
-        let succeeded = done.iter().filter(|t| t.success).count();
-        phase.show(done.len(), total, format!("trials · {succeeded} succeeded"));
+    let report = with_trial_bar("eval", |progress| {
+        bridgevla_sim::aloha::eval::evaluate(&cfg, &mut AlohaExpert::new(16), progress)
     })
     .context("evaluating")?;
-    phase.finish_and_clear();
-    report
-        .write(&a.out, &name, &name)
-        .with_context(|| format!("writing {}", a.out.display()))?;
-    println!("{}", report.to_markdown());
-    if a.json {
-        println!("{}", serde_json::to_string(&report.to_json())?);
-    }
-    Ok(ExitCode::SUCCESS)
+    write_report(a, "expert", &report)
 }

@@ -37,6 +37,7 @@ use super::sim::AlohaSim;
 use crate::error::{Result, SimError};
 use crate::geom::lerp_pose;
 use crate::rng::SimRng;
+use crate::tasks::heldout::{clear_of, heldout_start};
 use crate::tasks::{Plan, PlanFrame};
 
 /// Frames of one episode (the original `episode_len` of both sim tasks: 8 s at 50 Hz).
@@ -73,14 +74,13 @@ impl AlohaSetup {
     /// below 2³² (the guard of the benchmark's `LayoutMode::Heldout`, for ALOHA's few draws), so an
     /// evaluation never replays a collected episode's layout. `seed` is then `layout_seed`.
     pub fn heldout(task: AlohaTask, layout_seed: u64, trial: u64) -> Self {
-        let mut h = SimRng::new(layout_seed)
-            .fork(HELDOUT_DOMAIN)
-            .fork(trial)
-            .fork(train_salt(task))
-            .next_u64();
-        while !clear_of_training(h) {
-            h = SimRng::from_fork_state(h).next_u64();
-        }
+        let h = heldout_start(
+            HELDOUT_DOMAIN,
+            layout_seed,
+            trial,
+            train_salt(task),
+            clear_of_training,
+        );
         Self::from_rng(task, layout_seed, SimRng::from_fork_state(h))
     }
 
@@ -190,18 +190,12 @@ const HELDOUT_DOMAIN: u64 = 0x414C_4F48_4148_4C44;
 
 /// Draws either way within which a held-out stream must not meet a training stream: a layout takes at
 /// most 4 (insertion), plus the one `fork` discards.
-const GUARD_DRAWS: i64 = 16;
+const GUARD_DRAWS: u64 = 16;
 
 /// Whether a stream from raw state `h` shares no state, within [`GUARD_DRAWS`], with the training stream
 /// of any seed below 2³² of either task (collection counts seeds up from small integers).
 fn clear_of_training(h: u64) -> bool {
-    use crate::rng::{GOLDEN, SEED_XOR};
-    (-GUARD_DRAWS..=GUARD_DRAWS).all(|d| {
-        let s = h.wrapping_add((d as u64).wrapping_mul(GOLDEN));
-        AlohaTask::ALL
-            .iter()
-            .all(|&t| s ^ SEED_XOR ^ train_salt(t).wrapping_mul(GOLDEN) >= 1 << 32)
-    })
+    clear_of(h, AlohaTask::ALL.iter().map(|&t| train_salt(t)), GUARD_DRAWS)
 }
 
 /// An ACT waypoint: frame time (50 Hz), end-effector pose, gripper open (ACT's 1) or closed (0).

@@ -47,22 +47,36 @@ pub(crate) fn train_salt(task: TaskKind) -> u64 {
 /// Whether a stream starting at raw state `h` shares no state, within `MAX_DRAWS` draws either way, with
 /// the layout stream of any training seed below `TRAIN_SEED_LIMIT` of any task.
 pub(crate) fn clear_of_training(h: u64) -> bool {
-    (-(MAX_DRAWS as i64)..=MAX_DRAWS as i64).all(|d| {
+    clear_of(h, TaskKind::ALL.iter().map(|&t| train_salt(t)), MAX_DRAWS)
+}
+
+/// Whether a stream starting at raw state `h` shares no state, within `max_draws` draws either way, with
+/// the stream of any seed below `TRAIN_SEED_LIMIT` forked with one of `salts` (the module's argument, for
+/// any family of training streams: the benchmark's tasks, the ALOHA scenes').
+pub(crate) fn clear_of(h: u64, salts: impl Iterator<Item = u64> + Clone, max_draws: u64) -> bool {
+    (-(max_draws as i64)..=max_draws as i64).all(|d| {
         let s = h.wrapping_add((d as u64).wrapping_mul(GOLDEN));
-        TaskKind::ALL
-            .iter()
-            .all(|&t| s ^ SEED_XOR ^ train_salt(t).wrapping_mul(GOLDEN) >= TRAIN_SEED_LIMIT)
+        salts
+            .clone()
+            .all(|salt| s ^ SEED_XOR ^ salt.wrapping_mul(GOLDEN) >= TRAIN_SEED_LIMIT)
     })
 }
 
 /// The raw start state of the held-out layout stream of `(seed, trial, task)`.
 pub(crate) fn start_state(seed: u64, trial: u64, task: TaskKind) -> u64 {
-    let mut h = SimRng::new(seed)
-        .fork(HELDOUT_DOMAIN)
-        .fork(trial)
-        .fork(train_salt(task))
-        .next_u64();
-    while !clear_of_training(h) {
+    heldout_start(HELDOUT_DOMAIN, seed, trial, train_salt(task), clear_of_training)
+}
+
+/// The first state of the stream hashed from `(domain, seed, trial, salt)` that `clear` accepts.
+pub(crate) fn heldout_start(
+    domain: u64,
+    seed: u64,
+    trial: u64,
+    salt: u64,
+    clear: impl Fn(u64) -> bool,
+) -> u64 {
+    let mut h = SimRng::new(seed).fork(domain).fork(trial).fork(salt).next_u64();
+    while !clear(h) {
         h = SimRng::from_fork_state(h).next_u64();
     }
     h

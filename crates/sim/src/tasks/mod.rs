@@ -18,7 +18,7 @@
 
 mod articulated;
 mod catalog;
-mod heldout;
+pub(crate) mod heldout;
 mod pick_place;
 mod plan;
 mod tabletop;
