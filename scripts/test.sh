@@ -24,6 +24,11 @@ if [ -z "${BRIDGEVLA_REQUIRE+set}" ]; then
   if [ "${CI:-}" = true ] || "$BRIDGEVLA_PYTHON" -c "import openpi_client" >/dev/null 2>&1; then
     require+=(python)
   fi
+  # setup.sh fetches the gym-aloha scenes; the ALOHA tests skip only where they are absent outside CI.
+  aloha_dir="${BRIDGEVLA_ALOHA_DIR:-${XDG_CACHE_HOME:-$HOME/.cache}/bridgevla/gym-aloha-0.1.5/gym_aloha/assets}"
+  if [ "${CI:-}" = true ] || [ -f "$aloha_dir/bimanual_viperx_transfer_cube.xml" ]; then
+    require+=(aloha)
+  fi
   if [ -r /proc/cpuinfo ]; then
     flags=" $(grep -m1 '^flags' /proc/cpuinfo | cut -d: -f2) "
     # The same features CpuKernels::missing_feature asks for.

@@ -207,6 +207,18 @@ impl NormStatsFile {
         Ok(())
     }
 
+    /// The fewest steps any component's per-step statistics cover, when the file normalizes per step:
+    /// chunks longer than that cannot be normalized.
+    pub fn per_step_horizon(&self) -> Option<usize> {
+        if self.normalization != Normalization::PerStep {
+            return None;
+        }
+        self.norm_stats
+            .values()
+            .filter_map(|s| s.per_step.as_ref().map(StepStats::horizon))
+            .min()
+    }
+
     /// The same statistics, to be used as `normalization` says (checked: per-step needs per-step sets).
     pub fn with_normalization(mut self, normalization: Normalization) -> Result<Self> {
         self.normalization = normalization;

@@ -285,6 +285,8 @@ impl Shared {
 
     /// Draws and assembles global sample `g`; retries with fresh draws past bad or padded picks.
     fn draw(&self, g: u64) -> Result<Sample> {
+        // Why the latest failed draw failed, for the error when every draw does.
+        let mut last = String::new();
         for attempt in 0..64u64 {
             let r = mix(self.cfg.seed, g, attempt);
             let total: f64 = self.weights.iter().sum();
@@ -314,17 +316,26 @@ impl Shared {
             // worker hit the bad frame first.
             if let Err(err) = self.episode(d, e) {
                 self.mark_bad(d, e, &err);
+                last = err.to_string();
                 continue;
             }
             match self.assemble(g, d, e, step) {
                 Ok(Some(sample)) => return Ok(sample),
                 Ok(None) => continue,
-                Err(err) => self.note_skip(d, e, &err),
+                Err(err) => {
+                    self.note_skip(d, e, &err);
+                    last = err.to_string();
+                }
             }
         }
+        let why = if last.is_empty() {
+            String::new()
+        } else {
+            format!("; the last one failed with: {last}")
+        };
         Err(DataError::Invalid {
             what: format!("sample {g}"),
-            message: "64 draws found no valid sample".into(),
+            message: format!("64 draws found no valid sample{why}"),
         })
     }
 

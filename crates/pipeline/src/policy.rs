@@ -1,4 +1,5 @@
-//! A policy checkpoint driving the simulated benchmark: the sim's [`Policy`] trait on top of the model's
+//! A policy checkpoint driving the simulated benchmark and the ALOHA scenes: the sim's [`Policy`] and
+//! [`AlohaPolicy`] traits on top of the model's
 //! batched prediction, with every view letterboxed by the data layer's function (as in training and
 //! serving) and the checkpoint's statistics undoing the normalization. Three views of any size
 //! `(height, width, 3)` in, one chunk `eef6d: (horizon, 12)` + `gripper: (horizon, 2)` out.
@@ -11,8 +12,10 @@ use bridgevla_actions::{
 use bridgevla_data::image::square_view;
 use bridgevla_data::recipe::DataEntry;
 use bridgevla_model::policy::{
-    BridgePolicy, ChunkRequest, InpaintMask, PredictedChunk, PrevChunk, inference_policy,
+    BridgePolicy, ChunkRequest, InpaintMask, PolicyConfig, PredictedChunk, PrevChunk, inference_policy,
 };
+use bridgevla_sim::aloha::eval::AlohaPolicy;
+use bridgevla_sim::aloha::{AlohaSetup, AlohaSim};
 use bridgevla_sim::policy::{ActionChunk, EpisodeContext, Observation, Policy};
 use bridgevla_sim::render::Rgb;
 use bridgevla_sim::{Result as SimResult, SimError};
@@ -107,22 +110,52 @@ impl Policy for CheckpointPolicy {
     }
 
     fn reset(&mut self, ctx: &EpisodeContext<'_>) -> SimResult<()> {
-        self.seed = ctx.seed;
-        self.calls = 0;
-        self.last = None;
+        self.start(ctx.seed);
         Ok(())
     }
 
     fn act(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
+        self.chunk(obs)
+    }
+}
+
+/// The same checkpoint on the ALOHA scenes: it sees only the instruction and the seed there too.
+impl AlohaPolicy for CheckpointPolicy {
+    fn name(&self) -> String {
+        self.name.clone()
+    }
+
+    fn reset(&mut self, _setup: &AlohaSetup, _sim: &AlohaSim, seed: u64) -> SimResult<()> {
+        self.start(seed);
+        Ok(())
+    }
+
+    fn act(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
+        self.chunk(obs)
+    }
+}
+
+impl CheckpointPolicy {
+    /// The settings the checkpoint was trained with (its horizon, `action_hz`, view size).
+    pub fn config(&self) -> &PolicyConfig {
+        &self.policy.cfg
+    }
+
+    /// A new episode: the flow-matching noise reseeded from `seed`, no previous chunk.
+    fn start(&mut self, seed: u64) {
+        self.seed = seed;
+        self.calls = 0;
+        self.last = None;
+    }
+
+    fn chunk(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
         let chunk = self.predict(obs, false)?;
         Ok(ActionChunk {
             eef6d: chunk.eef6d,
             gripper: chunk.gripper,
         })
     }
-}
 
-impl CheckpointPolicy {
     /// One chunk for `obs`; with `wrist3d`, also the separate `{wrist3d}` draw (the actions are the same).
     pub fn predict(&mut self, obs: &Observation<'_>, wrist3d: bool) -> SimResult<PredictedChunk> {
         let views: Vec<Vec<u8>> = obs.images.iter().map(|i| self.square(i)).collect();

@@ -270,5 +270,11 @@ fn the_three_views_render_the_scene() {
         .filter(|p| p[0] > 120 && p[1] < 60 && p[2] < 60)
         .count();
     assert!(red > 0, "no red cube in the top view");
-    assert!(AlohaRenderer::new(&sim, 1280, 720).is_err());
+    // The offscreen buffer is made for the view's size, past the wheel's 640 × 480.
+    let big = AlohaRenderer::new(&sim, 800, 600)
+        .unwrap()
+        .render(&mut sim, 0)
+        .unwrap();
+    assert_eq!(big.pixels.len(), 800 * 600 * 3);
+    assert!(AlohaRenderer::new(&sim, 0, 48).is_err());
 }

@@ -65,7 +65,6 @@ fn a_collected_cube_transfer_reads_back_at_50_fps_with_the_handover_pose() {
 }
 
 #[test]
-#[ignore = "renders 3 views × 401 frames: about 3 minutes on the CPU rasterizer"]
 fn a_rendered_insertion_stores_the_three_views() {
     let Some(dir) = assets("a_rendered_insertion_stores_the_three_views") else {
         return;

@@ -285,11 +285,28 @@ impl Trainer {
                 }
             };
         let parsed = NormStatsFile::from_json(&norm_stats)?;
-        let norm_stats = match recipe.normalization {
-            Some(n) => parsed.with_normalization(n)?.to_json(),
-            None => norm_stats,
+        let (parsed, norm_stats) = match recipe.normalization {
+            Some(n) => {
+                let p = parsed.with_normalization(n)?;
+                let text = p.to_json();
+                (p, text)
+            }
+            None => (parsed, norm_stats),
         };
         Self::check_policy(&recipe, &bundle)?;
+        if let Some(k) = parsed.per_step_horizon()
+            && k < bundle.policy.cfg.horizon
+        {
+            let source = match (&resume_from, &recipe.norm_stats) {
+                (None, Some(p)) => p.display().to_string(),
+                _ => "the checkpoint's norm_stats.json".into(),
+            };
+            return Err(TrainError::Config(format!(
+                "{source} holds per-step statistics of {k} steps but the policy's horizon is {}: \
+                 recompute them (`bridgevla stats`) for the recipe's horizon",
+                bundle.policy.cfg.horizon
+            )));
+        }
 
         let params = params_of(&bundle)?;
         let mut opt = AdamW::with_options(
@@ -447,6 +464,8 @@ impl Trainer {
         }
         let mut cfg = preset_config(&recipe.preset)?;
         cfg.state_input = recipe.state_input.unwrap_or(false);
+        // The rate and horizon of the data it learns (ALOHA's 50 Hz wants longer chunks than 15 Hz).
+        cfg.horizon = recipe.horizon.unwrap_or(cfg.horizon);
         let mut bundle = PolicyBundle::init_lora(cfg, recipe.init.vlm.as_deref(), lora, recipe.seed, device)?;
         if let Some(size) = recipe.image_size {
             let v = &bundle.policy.vlm.config().vision;

@@ -205,7 +205,7 @@ fn a_run_folder_with_checkpoints_needs_resume() {
 }
 
 #[test]
-fn a_fresh_policy_takes_the_recipes_image_size_and_its_chain_must_keep_it() {
+fn a_fresh_policy_takes_the_recipes_image_size_and_horizon_and_its_chain_must_keep_them() {
     let d = data();
     let stage2 = recipes().join("stage2_cotrain.toml");
     let fresh = |out: &str, size: &str| {
@@ -213,11 +213,24 @@ fn a_fresh_policy_takes_the_recipes_image_size_and_its_chain_must_keep_it() {
             &d,
             out,
             &[&d.robot],
-            &["steps=1".into(), FROM_VLM.into(), format!("image_size={size}")],
+            &[
+                "steps=1".into(),
+                FROM_VLM.into(),
+                format!("image_size={size}"),
+                "horizon=6".into(),
+            ],
         );
         TrainRecipe::load(&stage2, &o).unwrap()
     };
-    let r = fresh("img84", "84");
+    // The chain's per-step statistics cover 4 steps: a horizon of 6 needs its own.
+    let r = fresh("img84_stats", "84");
+    let err = Trainer::new(r, &single(), false).err().unwrap().to_string();
+    assert!(
+        err.contains("per-step statistics of 4 steps but the policy's horizon is 6"),
+        "{err}"
+    );
+    let mut r = fresh("img84", "84");
+    r.norm_stats = None;
     Trainer::new(r.clone(), &single(), false)
         .unwrap()
         .run(&ProgressBar::hidden())
@@ -225,6 +238,7 @@ fn a_fresh_policy_takes_the_recipes_image_size_and_its_chain_must_keep_it() {
     let ckpt = resolve_checkpoint(&r.out).unwrap();
     let trained = bridgevla_model::policy::PolicyBundle::load(&ckpt, &candle_core::Device::Cpu).unwrap();
     assert_eq!(trained.policy.cfg.image_size, 84, "the preset's is 56");
+    assert_eq!(trained.policy.cfg.horizon, 6, "the preset's is 4");
 
     // Not a multiple of the vision tower's 14 px patches merged 2 × 2.
     let err = Trainer::new(fresh("img50", "50"), &single(), false)

@@ -10,7 +10,8 @@ use bridgevla_pipeline::collect::{collect_with_bar as collect_demos_with_bar, wi
 use bridgevla_pipeline::dagger::collect_with_bar;
 use bridgevla_pipeline::evaluate::{evaluate_with_bar, with_trial_bar};
 use bridgevla_sim::aloha::collect::AlohaCollectConfig;
-use bridgevla_sim::aloha::eval::{AlohaEvalConfig, AlohaExpert};
+use bridgevla_sim::aloha::eval::{AlohaEvalConfig, AlohaExpert, AlohaPolicy};
+use bridgevla_sim::aloha::sim::FRAME_HZ;
 use bridgevla_sim::aloha::{AlohaTask, AssetDir};
 use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE};
 use bridgevla_sim::dagger::DaggerConfig;
@@ -204,18 +205,7 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let (mut policy, name): (Box<dyn Policy>, String) = if a.checkpoint.as_os_str() == "expert" {
         (Box::new(ExpertPolicy::new(16)), "expert".into())
     } else {
-        let name = a
-            .checkpoint
-            .file_name()
-            .map_or("policy".into(), |n| n.to_string_lossy().into_owned());
-        let mut policy = CheckpointPolicy::load(&a.checkpoint, &name)?;
-        if let Some(s) = a.noise_scale {
-            anyhow::ensure!(
-                s.is_finite() && s >= 0.0,
-                "--noise-scale must be a finite number ≥ 0, got {s}"
-            );
-            policy = policy.with_noise_scale(s);
-        }
+        let (policy, name) = checkpoint_policy(&a)?;
         let policy = match a.inpaint {
             EvalInpaint::None => policy,
             EvalInpaint::Soft => policy.with_inpainting(InpaintMask::Soft),
@@ -224,6 +214,19 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
     };
     let report = evaluate_with_bar(&cfg, policy.as_mut(), "eval").context("evaluating")?;
     write_report(&a, &name, &report)
+}
+
+/// `--checkpoint` as a policy (with `--noise-scale`), and its name for the report: the folder's.
+fn checkpoint_policy(a: &EvalArgs) -> anyhow::Result<(CheckpointPolicy, String)> {
+    let name = a
+        .checkpoint
+        .file_name()
+        .map_or("policy".into(), |n| n.to_string_lossy().into_owned());
+    let mut policy = CheckpointPolicy::load(&a.checkpoint, &name)?;
+    if let Some(s) = a.noise_scale {
+        policy = policy.with_noise_scale(s);
+    }
+    Ok((policy, name))
 }
 
 fn protocol(p: EvalProtocol) -> Protocol {
@@ -246,14 +249,8 @@ fn write_report(a: &EvalArgs, name: &str, report: &EvalReport) -> anyhow::Result
     Ok(ExitCode::SUCCESS)
 }
 
-/// `bridgevla eval` on the ALOHA tasks: the scripted expert only for now, because a checkpoint's
-/// `Policy::reset` takes the benchmark's scenes (see `bridgevla_sim::aloha::eval`).
+/// `bridgevla eval` on the ALOHA tasks: the scripted experts or a checkpoint trained at the scenes' 50 Hz.
 fn eval_aloha(a: &EvalArgs, tasks: Vec<AlohaTask>) -> anyhow::Result<ExitCode> {
-    anyhow::ensure!(
-        a.checkpoint.as_os_str() == "expert",
-        "the ALOHA tasks are evaluated with --checkpoint expert only for now (a checkpoint policy has no \
-         ALOHA reset yet)"
-    );
     anyhow::ensure!(
         a.ensemble.is_none() && a.inpaint == EvalInpaint::None,
         "--ensemble and --inpaint are not available for the ALOHA tasks"
@@ -268,13 +265,28 @@ fn eval_aloha(a: &EvalArgs, tasks: Vec<AlohaTask>) -> anyhow::Result<ExitCode> {
         layout_seed: a.layout_seed,
         protocol: protocol(a.protocol),
         execute_steps: a.execute_steps,
+        // As `sim collect` renders them: the policy letterboxes them to its own size, as in training.
         image_size: SIM_S_SIZE,
         seed: a.seed,
         assets: AssetDir::locate(),
     };
+    let (mut policy, name): (Box<dyn AlohaPolicy>, String) = if a.checkpoint.as_os_str() == "expert" {
+        (Box::new(AlohaExpert::new(16)), "expert".into())
+    } else {
+        let (policy, name) = checkpoint_policy(a)?;
+        // Each chunk step is executed as one frame of the scenes.
+        let hz = policy.config().action_hz;
+        anyhow::ensure!(
+            (hz - FRAME_HZ).abs() < 1e-9,
+            "{} was trained at action_hz = {hz}, but the ALOHA scenes run at {FRAME_HZ} Hz: train it with \
+             `action_hz = {FRAME_HZ}` (the rate `sim collect` records them at)",
+            a.checkpoint.display()
+        );
+        (Box::new(policy), name)
+    };
     let report = with_trial_bar("eval", |progress| {
-        bridgevla_sim::aloha::eval::evaluate(&cfg, &mut AlohaExpert::new(16), progress)
+        bridgevla_sim::aloha::eval::evaluate(&cfg, policy.as_mut(), progress)
     })
     .context("evaluating")?;
-    write_report(a, "expert", &report)
+    write_report(a, &name, &report)
 }

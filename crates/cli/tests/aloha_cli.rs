@@ -1,0 +1,92 @@
+//! A checkpoint on the ALOHA scenes, end to end: one rendered expert episode of transfer-cube
+//! (`sim collect`), a few steps of the committed `aloha_bc_tiny.toml` on it (`train`), then `eval
+//! --checkpoint RUN --tasks aloha_transfer_cube`; a checkpoint trained at another `action_hz` is refused.
+
+use std::path::Path;
+
+use serde_json::Value;
+
+mod common;
+use common::{bin, ok};
+
+/// The gym-aloha assets are there, else the skip is reported (as the simulator's ALOHA tests do).
+fn have_assets(test: &str) -> bool {
+    let dir = bridgevla_sim::aloha::AssetDir::locate();
+    if !dir.present() {
+        let reason = format!("the gym-aloha assets are not at {}", dir.path().display());
+        bridgevla_model::testing::report_skip("aloha", test, &reason);
+    }
+    dir.present()
+}
+
+#[test]
+fn a_checkpoint_trained_at_50_hz_runs_the_aloha_evaluation_and_another_rate_is_refused() {
+    if !have_assets("a_checkpoint_trained_at_50_hz_runs_the_aloha_evaluation_and_another_rate_is_refused") {
+        return;
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    let data = dir.join("aloha");
+    ok(bin()
+        .args([
+            "sim",
+            "collect",
+            "--embodiment",
+            "robot",
+            "--tasks",
+            "aloha_transfer_cube",
+        ])
+        .args(["--episodes", "1", "--out"])
+        .arg(&data));
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recipes/sim/aloha_bc_tiny.toml");
+    let recipe = dir.join("recipe.toml");
+    let run = dir.join("run");
+    std::fs::write(
+        &recipe,
+        format!(
+            "base = {base:?}\nout = {run:?}\nsteps = 2\nbatch_size = 2\nkv_repeat = 1\nnorm_stats = \"\"\n\
+             [checkpoint]\nevery = 2\n[[data]]\npath = {data:?}\n",
+            base = base.display().to_string(),
+            run = run.display().to_string(),
+            data = data.display().to_string(),
+        ),
+    )
+    .unwrap();
+    ok(bin().arg("train").arg("--config").arg(&recipe));
+
+    let eval = |checkpoint: &Path| {
+        bin()
+            .args(["eval", "--tasks", "aloha_transfer_cube", "--trials", "1"])
+            .args(["--execute-steps", "10", "--json", "--checkpoint"])
+            .arg(checkpoint)
+            .arg("--out")
+            .arg(dir.join("eval"))
+            .output()
+            .unwrap()
+    };
+    let out = eval(&run);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let report: Value = serde_json::from_str(text.lines().last().unwrap_or_default()).unwrap();
+    assert_eq!(report["policy"], "run", "{report}");
+    let trials = report["trials"].as_array().unwrap();
+    assert_eq!(trials.len(), 1, "{report}");
+    assert_eq!(trials[0]["task"], "aloha_transfer_cube");
+    // Two steps of training do not move the cube: the trial runs to the episode's 400 frames.
+    assert_eq!(trials[0]["success"], false, "{report}");
+    assert_eq!(trials[0]["frames"], 400, "{report}");
+
+    // The same recipe at the benchmark's 15 Hz: its checkpoint is refused, naming both rates.
+    let run15 = dir.join("run15");
+    ok(bin()
+        .arg("train")
+        .arg("--config")
+        .arg(&recipe)
+        .args(["--set", "action_hz=15"])
+        .arg("--set")
+        .arg(format!("out={:?}", run15.display().to_string())));
+    let out = eval(&run15);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("action_hz = 15") && err.contains("50 Hz"), "{err}");
+}
