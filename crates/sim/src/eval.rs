@@ -187,6 +187,29 @@ pub(crate) struct Query {
     pub grips: Vec<[f64; 2]>,
 }
 
+impl Query {
+    /// `chunk`, answered to `obs`, as world-frame targets `W[t]·a_i` (the ALOHA rollouts build theirs here
+    /// too).
+    pub(crate) fn new(obs: &Observation<'_>, chunk: ActionChunk) -> Result<Query> {
+        let k = chunk.horizon()?;
+        let eef = obs.eef;
+        let targets = execute_eef6d([&eef[0], &eef[1]], &chunk.eef6d).map_err(|e| SimError::Policy {
+            message: e.to_string(),
+        })?;
+        let grips = (0..k)
+            .map(|i| [chunk.gripper[2 * i], chunk.gripper[2 * i + 1]])
+            .collect();
+        Ok(Query {
+            eef,
+            gripper: obs.gripper,
+            frame: obs.frame,
+            chunk,
+            targets,
+            grips,
+        })
+    }
+}
+
 /// How queried chunks become executed frames: the first `execute_steps` of each chunk, then the policy is
 /// queried again; or, with an ensemble, one frame of ACT's temporal ensemble of every chunk so far. `eval`
 /// and `sim dagger` share it, so that a takeover starts from a state the evaluation's execution reaches.
@@ -245,21 +268,7 @@ pub(crate) fn query(
         frame: sim.frame_index(),
     };
     let chunk = policy.act(&obs)?;
-    let k = chunk.horizon()?;
-    let targets = execute_eef6d([&eef[0], &eef[1]], &chunk.eef6d).map_err(|e| SimError::Policy {
-        message: e.to_string(),
-    })?;
-    let grips = (0..k)
-        .map(|i| [chunk.gripper[2 * i], chunk.gripper[2 * i + 1]])
-        .collect();
-    Ok(Query {
-        eef,
-        gripper: obs.gripper,
-        frame: obs.frame,
-        chunk,
-        targets,
-        grips,
-    })
+    Query::new(&obs, chunk)
 }
 
 /// Runs one trial; returns its result and, when `strip` is set, head frames for a strip.

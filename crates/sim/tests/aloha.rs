@@ -7,7 +7,8 @@ use bridgevla_sim::SimError;
 use bridgevla_sim::aloha::sim::{ARM_JOINTS, START_ARM_POSE, TCP_OFFSET, eef_site};
 use bridgevla_sim::aloha::task::{EPISODE_FRAMES, MAX_STAGE};
 use bridgevla_sim::aloha::{
-    AlohaRenderer, AlohaSetup, AlohaTask, AssetDir, expert_rollout, expert_sweep, run_expert,
+    AlohaRenderer, AlohaSetup, AlohaTask, AssetDir, ExpertChunks, RolloutConfig, expert_rollout,
+    expert_sweep, rollout, run_expert,
 };
 use bridgevla_sim::ik::pose_error;
 use bridgevla_sim::rng::SimRng;
@@ -244,8 +245,18 @@ fn chunked_execution_matches_the_plan_executed_directly() {
     // so both paths reach the same stages frame by frame.
     let task = AlohaTask::TransferCube;
     let direct = run_expert(task, 7, &dir).unwrap();
-    let chunked = expert_rollout(&AlohaSetup::new(task, 7), &dir, 25).unwrap();
+    let setup = AlohaSetup::new(task, 7);
+    let chunked = expert_rollout(&setup, &dir, 25).unwrap();
     assert_eq!(direct.stages, chunked.stages);
+    // Temporal ensembling (queried every frame): the overlapping chunks agree on every frame's target,
+    // so their average is the plan too.
+    let expert = ExpertChunks::new(setup.plan(&setup.sim(&dir).unwrap()), 25);
+    let cfg = RolloutConfig {
+        ensemble: Some(0.01),
+        ..RolloutConfig::default()
+    };
+    let ensembled = rollout(&setup, &dir, &cfg, &mut |obs| expert.act(obs)).unwrap();
+    assert_eq!(direct.stages, ensembled.stages);
 }
 
 #[test]

@@ -108,6 +108,7 @@ fn the_expert_succeeds_in_the_aloha_evaluation() {
         trials: 2,
         layout_seed: 7,
         protocol: Protocol::Random,
+        ensemble: None,
         execute_steps: 8,
         image_size: 0,
         seed: 0,

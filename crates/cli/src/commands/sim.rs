@@ -252,8 +252,8 @@ fn write_report(a: &EvalArgs, name: &str, report: &EvalReport) -> anyhow::Result
 /// `bridgevla eval` on the ALOHA tasks: the scripted experts or a checkpoint trained at the scenes' 50 Hz.
 fn eval_aloha(a: &EvalArgs, tasks: Vec<AlohaTask>) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(
-        a.ensemble.is_none() && a.inpaint == EvalInpaint::None,
-        "--ensemble and --inpaint are not available for the ALOHA tasks"
+        a.inpaint == EvalInpaint::None,
+        "--inpaint is not available for the ALOHA tasks"
     );
     anyhow::ensure!(
         !(a.strips || a.videos || a.traces),
@@ -265,6 +265,7 @@ fn eval_aloha(a: &EvalArgs, tasks: Vec<AlohaTask>) -> anyhow::Result<ExitCode> {
         layout_seed: a.layout_seed,
         protocol: protocol(a.protocol),
         execute_steps: a.execute_steps,
+        ensemble: a.ensemble,
         // As `sim collect` renders them: the policy letterboxes them to its own size, as in training.
         image_size: SIM_S_SIZE,
         seed: a.seed,

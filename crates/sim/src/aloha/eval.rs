@@ -86,6 +86,8 @@ pub struct AlohaEvalConfig {
     pub protocol: Protocol,
     /// Steps of each chunk executed before asking again (clamped to the chunk's k).
     pub execute_steps: usize,
+    /// Temporal ensembling instead of `execute_steps` ([`RolloutConfig::ensemble`]).
+    pub ensemble: Option<f64>,
     /// View size for policies that need images.
     pub image_size: u32,
     /// Seeds the policy's own randomness per trial (not the initial states).
@@ -120,6 +122,7 @@ pub fn evaluate(
     let total = cfg.tasks.len() * cfg.trials;
     let rollout_cfg = RolloutConfig {
         execute_steps: cfg.execute_steps,
+        ensemble: cfg.ensemble,
         image_size: policy.needs_images().then_some((cfg.image_size, cfg.image_size)),
         stop_on_success: true,
         ..RolloutConfig::default()

@@ -2,7 +2,8 @@
 //! the actor sees an [`Observation`] (views top / left wrist / right wrist when rendering, the reached
 //! end-effector poses, gripper states, the top camera's pose) and answers an [`ActionChunk`] (`eef6d`
 //! k×12 relative to the observed poses, `gripper` k×2); its first `execute_steps` run as world targets
-//! `W[t]·a_i` (the actions crate's `execute_eef6d`), grippers thresholded at 0.5, then it is asked again.
+//! `W[t]·a_i` (the actions crate's `execute_eef6d`), grippers thresholded at 0.5, then it is asked again
+//! (or, with `ensemble`, one frame of ACT's temporal ensemble: the benchmark's [`crate::eval`] execution).
 //! This is the path `bridgevla eval` drives a learned policy through; [`ExpertChunks`] answers ACT's
 //! scripted plan this way, so the expert's success rates are measured through it.
 //!
@@ -16,23 +17,27 @@
 //! assert_eq!((cfg.execute_steps, cfg.max_frames, cfg.image_size), (10, 400, None));
 //! ```
 
-use bridgevla_actions::{Pose, execute_eef6d};
+use bridgevla_actions::Pose;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
 
 use super::assets::AssetDir;
 use super::render::AlohaRenderer;
 use super::task::{AlohaSetup, EPISODE_FRAMES, EpisodeOutcome, MAX_STAGE};
 use crate::error::{Result, SimError};
+use crate::eval::{Execution, Query};
 use crate::geom::mujoco_to_opencv;
 use crate::policy::{ActionChunk, Observation};
 use crate::render::Rgb;
 use crate::tasks::Plan;
 
 /// How a rollout runs.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RolloutConfig {
     /// Steps of each chunk executed before asking again (clamped to the chunk's k).
     pub execute_steps: usize,
+    /// ACT's temporal ensembling with weights `exp(-m·i)` (queried every frame) instead of
+    /// `execute_steps`, as `eval --ensemble` runs it on our tasks.
+    pub ensemble: Option<f64>,
     /// Frames before the episode ends (the original episode length by default).
     pub max_frames: usize,
     /// Render the three views at this (width, height) for the actor; `None` gives it empty images.
@@ -45,6 +50,7 @@ impl Default for RolloutConfig {
     fn default() -> Self {
         Self {
             execute_steps: 10,
+            ensemble: None,
             max_frames: EPISODE_FRAMES,
             image_size: None,
             stop_on_success: false,
@@ -128,6 +134,7 @@ pub fn rollout(
     };
     let top = top_camera(&sim)?;
     let mut stages = Vec::with_capacity(cfg.max_frames);
+    let mut execution = Execution::new(cfg.execute_steps, cfg.ensemble);
     'episode: while sim.frame_index() < cfg.max_frames {
         let images = match renderer.as_mut() {
             Some(r) => r.render_all(&mut sim)?,
@@ -143,14 +150,9 @@ pub fn rollout(
             head: Pose::from_isometry(mujoco_to_opencv(&camera_pose(&sim, top))),
             frame: sim.frame_index(),
         };
-        let chunk = act(&obs)?;
-        let k = chunk.horizon()?;
-        let targets = execute_eef6d([&eef[0], &eef[1]], &chunk.eef6d).map_err(|e| SimError::Policy {
-            message: e.to_string(),
-        })?;
-        for (i, t) in targets.iter().take(cfg.execute_steps.clamp(1, k)).enumerate() {
-            let grip = [chunk.gripper[2 * i] > 0.5, chunk.gripper[2 * i + 1] > 0.5];
-            sim.frame([*t[0].isometry(), *t[1].isometry()], grip);
+        let q = Query::new(&obs, act(&obs)?)?;
+        for (t, g) in execution.frames(&q) {
+            sim.frame([*t[0].isometry(), *t[1].isometry()], [g[0] > 0.5, g[1] > 0.5]);
             let s = sim.stage();
             stages.push(s);
             if sim.frame_index() >= cfg.max_frames || (cfg.stop_on_success && s >= MAX_STAGE) {
