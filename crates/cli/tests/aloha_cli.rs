@@ -7,7 +7,7 @@ use std::path::Path;
 use serde_json::Value;
 
 mod common;
-use common::{bin, ok};
+use common::{bin, collect_robot, ok};
 
 /// The gym-aloha assets are there, else the skip is reported (as the simulator's ALOHA tests do).
 fn have_assets(test: &str) -> bool {
@@ -27,17 +27,7 @@ fn a_checkpoint_trained_at_50_hz_runs_the_aloha_evaluation_and_another_rate_is_r
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let data = dir.join("aloha");
-    ok(bin()
-        .args([
-            "sim",
-            "collect",
-            "--embodiment",
-            "robot",
-            "--tasks",
-            "aloha_transfer_cube",
-        ])
-        .args(["--episodes", "1", "--out"])
-        .arg(&data));
+    collect_robot(&data, "aloha_transfer_cube", 1);
     let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recipes/sim/aloha_bc_tiny.toml");
     let recipe = dir.join("recipe.toml");
     let run = dir.join("run");

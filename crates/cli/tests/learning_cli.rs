@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use serde_json::Value;
 
 mod common;
-use common::{bin, ok};
+use common::{bin, collect_robot, ok};
 
 /// Measured on an AMD EPYC (Zen 3, AVX2; the same bits in the release and test builds): initialisation
 /// 12.3 cm; fitted 3.4 cm (3.6×), grippers 97.6 %; shuffled 4.5 cm (2.75×), grippers 74.3 %. The thresholds leave room on either side for other CPUs'
@@ -73,19 +73,7 @@ fn a_tiny_policy_fits_its_demonstrations_and_a_shuffled_control_does_not() {
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let data = dir.join("robot");
-    ok(bin()
-        .args([
-            "sim",
-            "collect",
-            "--embodiment",
-            "robot",
-            "--tasks",
-            "close_microwave,bowl_into_microwave",
-            "--episodes",
-            "1",
-        ])
-        .arg("--out")
-        .arg(&data));
+    collect_robot(&data, "close_microwave,bowl_into_microwave", 1);
     let init = dir.join("init");
     ok(bin().args(["init", "--preset", "tiny", "--out"]).arg(&init));
 

@@ -18,7 +18,7 @@ use bridgevla_train::distributed::TIMEOUT_ENV;
 use serde_json::Value;
 
 mod common;
-use common::{bin, ok};
+use common::{bin, collect_robot, ok};
 
 fn recipe() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../recipes/sim/stage2_cotrain.toml")
@@ -27,19 +27,7 @@ fn recipe() -> PathBuf {
 /// Two robot pick-and-place episodes from the simulator.
 fn robot_data(dir: &Path) -> PathBuf {
     let out = dir.join("robot");
-    ok(bin()
-        .args([
-            "sim",
-            "collect",
-            "--embodiment",
-            "robot",
-            "--tasks",
-            "pick_place",
-            "--episodes",
-            "2",
-        ])
-        .arg("--out")
-        .arg(&out));
+    collect_robot(&out, "pick_place", 2);
     out
 }
 

@@ -1,5 +1,6 @@
 //! Helpers shared by the CLI's end-to-end tests.
 
+use std::path::Path;
 use std::process::Command;
 
 /// The `bridgevla` binary this test run built.
@@ -16,4 +17,12 @@ pub fn ok(cmd: &mut Command) -> String {
         String::from_utf8_lossy(&out.stderr)
     );
     String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// `bridgevla sim collect --embodiment robot` of `episodes` per task of `tasks` (a comma list) into `out`.
+pub fn collect_robot(out: &Path, tasks: &str, episodes: usize) {
+    ok(bin()
+        .args(["sim", "collect", "--embodiment", "robot", "--tasks", tasks])
+        .args(["--episodes", &episodes.to_string(), "--out"])
+        .arg(out));
 }
