@@ -417,8 +417,13 @@ pub struct ClientArgs {
 pub struct EvalArgs {
     /// A policy checkpoint folder (or a training run folder: its newest checkpoint), or `expert` for the
     /// scripted experts (a check of the benchmark itself).
-    #[arg(long)]
-    pub checkpoint: PathBuf,
+    #[arg(long, required_unless_present = "server", conflicts_with = "server")]
+    pub checkpoint: Option<PathBuf>,
+    /// Instead of a checkpoint, a policy server speaking openpi's websocket protocol (`ws://HOST:PORT`:
+    /// `bridgevla serve`, or another model behind openpi's server); it gets the views, the instruction, the
+    /// end-effector poses and the grippers, and its `eef6d` + `gripper` chunks are executed.
+    #[arg(long, value_name = "URL")]
+    pub server: Option<String>,
     /// Task names (comma-separated), `paper` for the paper's 15 tasks, or `all`; default: the 15.
     #[arg(long, value_delimiter = ',')]
     pub tasks: Vec<String>,

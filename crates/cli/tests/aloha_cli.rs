@@ -1,6 +1,7 @@
 //! A checkpoint on the ALOHA scenes, end to end: one rendered expert episode of transfer-cube
 //! (`sim collect`), a few steps of the committed `aloha_bc_tiny.toml` on it (`train`), then `eval
-//! --checkpoint RUN --tasks aloha_transfer_cube`; a checkpoint trained at another `action_hz` is refused.
+//! --checkpoint RUN --tasks aloha_transfer_cube`; a checkpoint is refused on tasks at another rate than its
+//! `action_hz`, both ways.
 
 use std::path::Path;
 
@@ -65,6 +66,20 @@ fn a_checkpoint_trained_at_50_hz_runs_the_aloha_evaluation_and_another_rate_is_r
     // Two steps of training do not move the cube: the trial runs to the episode's 400 frames.
     assert_eq!(trials[0]["success"], false, "{report}");
     assert_eq!(trials[0]["frames"], 400, "{report}");
+
+    // Our tasks run at 15 Hz: the 50 Hz checkpoint is refused there.
+    let out = bin()
+        .args(["eval", "--tasks", "open_drawer", "--trials", "1", "--checkpoint"])
+        .arg(&run)
+        .arg("--out")
+        .arg(dir.join("eval15"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && err.contains("action_hz = 50") && err.contains("15 Hz"),
+        "{err}"
+    );
 
     // The same recipe at the benchmark's 15 Hz: its checkpoint is refused, naming both rates.
     let run15 = dir.join("run15");

@@ -141,6 +141,69 @@ fn client_replays_an_episode_against_bridgevla_serve() {
     assert!(!out.status.success() && stderr.contains("episode 3"), "{stderr}");
 }
 
+/// `eval --server URL` drives a policy server through the simulator (each query the views, instruction,
+/// poses and grippers; each reply's chunk executed); a task at another rate than the server's is refused.
+#[test]
+fn eval_drives_a_policy_server_in_closed_loop() {
+    let tmp = tempfile::tempdir().unwrap();
+    let ckpt = tmp.path().join("ckpt");
+    init_tiny(&ckpt);
+    let port = free_port();
+    let _server = Server(
+        bridgevla()
+            .args(["serve", "--checkpoint", ckpt.to_str().unwrap()])
+            .args(["--host", "127.0.0.1", "--port", &port.to_string()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !healthy(port) {
+        assert!(Instant::now() < deadline, "the server never became healthy");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let url = format!("ws://127.0.0.1:{port}");
+    let eval = |tasks: &str| {
+        bridgevla()
+            .args([
+                "eval", "--server", &url, "--tasks", tasks, "--trials", "1", "--json",
+            ])
+            .arg("--out")
+            .arg(tmp.path().join("eval"))
+            .output()
+            .unwrap()
+    };
+    let out = eval("open_drawer");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    let report: Value = serde_json::from_str(text.lines().last().unwrap_or_default()).unwrap();
+    assert_eq!(report["policy"], url.as_str(), "{report}");
+    let trials = report["trials"].as_array().unwrap();
+    assert_eq!(trials.len(), 1, "{report}");
+    assert!(trials[0]["frames"].as_u64().unwrap() > 0, "{report}");
+
+    // The server's chunks are at 15 Hz; the ALOHA scenes run at 50 Hz.
+    let out = eval("aloha_transfer_cube");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("action_hz = 15") && err.contains("50 Hz"), "{err}");
+    // A checkpoint and a server at once is refused by the argument parser.
+    let out = bridgevla()
+        .args([
+            "eval",
+            "--server",
+            &url,
+            "--checkpoint",
+            "expert",
+            "--tasks",
+            "open_drawer",
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+}
+
 /// A fresh random `tiny` checkpoint from `bridgevla init`.
 fn init_tiny(dir: &Path) {
     let out = bridgevla()

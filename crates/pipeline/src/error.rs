@@ -226,6 +226,13 @@ pub enum PipelineError {
         #[source]
         source: SimError,
     },
+    /// Connecting to a policy server (`eval --server`).
+    #[error("connecting to the policy server at {url}")]
+    Connect {
+        url: String,
+        #[source]
+        source: bridgevla_serve::ClientError,
+    },
 }
 
 impl PipelineError {

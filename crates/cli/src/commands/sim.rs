@@ -5,10 +5,10 @@ use std::process::ExitCode;
 
 use anyhow::Context;
 use bridgevla_model::policy::InpaintMask;
-use bridgevla_pipeline::CheckpointPolicy;
 use bridgevla_pipeline::collect::{collect_with_bar as collect_demos_with_bar, with_episode_bar};
 use bridgevla_pipeline::dagger::collect_with_bar;
 use bridgevla_pipeline::evaluate::{evaluate_with_bar, with_trial_bar};
+use bridgevla_pipeline::{CheckpointPolicy, RemotePolicy};
 use bridgevla_sim::aloha::collect::AlohaCollectConfig;
 use bridgevla_sim::aloha::eval::{AlohaEvalConfig, AlohaExpert, AlohaPolicy};
 use bridgevla_sim::aloha::sim::FRAME_HZ;
@@ -17,6 +17,7 @@ use bridgevla_sim::collect::{CollectConfig, SIM_S_SIZE};
 use bridgevla_sim::dagger::DaggerConfig;
 use bridgevla_sim::eval::{EvalConfig, EvalReport, Protocol};
 use bridgevla_sim::perturb::Perturb;
+use bridgevla_sim::physics::FRAME_HZ as SIM_HZ;
 use bridgevla_sim::policy::{ExpertPolicy, Policy};
 use bridgevla_sim::scene::Embodiment as SimEmbodiment;
 use bridgevla_sim::tasks::TaskKind;
@@ -202,31 +203,68 @@ pub fn eval_cmd(a: EvalArgs) -> anyhow::Result<ExitCode> {
         ensemble: a.ensemble,
         ..EvalConfig::default()
     };
-    let (mut policy, name): (Box<dyn Policy>, String) = if a.checkpoint.as_os_str() == "expert" {
-        (Box::new(ExpertPolicy::new(16)), "expert".into())
-    } else {
-        let (policy, name) = checkpoint_policy(&a)?;
-        let policy = match a.inpaint {
-            EvalInpaint::None => policy,
-            EvalInpaint::Soft => policy.with_inpainting(InpaintMask::Soft),
-        };
-        (Box::new(policy), name)
+    let (mut policy, name): (Box<dyn Policy>, String) = match subject(&a, SIM_HZ)? {
+        (Subject::Expert, name) => (Box::new(ExpertPolicy::new(16)), name),
+        (Subject::Checkpoint(policy), name) => {
+            let policy = match a.inpaint {
+                EvalInpaint::None => *policy,
+                EvalInpaint::Soft => policy.with_inpainting(InpaintMask::Soft),
+            };
+            (Box::new(policy), name)
+        }
+        (Subject::Server(policy), name) => (policy, name),
     };
     let report = evaluate_with_bar(&cfg, policy.as_mut(), "eval").context("evaluating")?;
     write_report(&a, &name, &report)
 }
 
-/// `--checkpoint` as a policy (with `--noise-scale`), and its name for the report: the folder's.
-fn checkpoint_policy(a: &EvalArgs) -> anyhow::Result<(CheckpointPolicy, String)> {
-    let name = a
+/// What `eval` runs.
+enum Subject {
+    /// The scripted experts (`--checkpoint expert`).
+    Expert,
+    // Boxed: both hold large buffers (weights and caches, a websocket).
+    Checkpoint(Box<CheckpointPolicy>),
+    Server(Box<RemotePolicy>),
+}
+
+/// `--checkpoint` or `--server` as a policy, and its name for the report (the folder's, or the URL). Its
+/// chunk steps must be at the simulator's `sim_hz`, since each one is executed as one frame.
+fn subject(a: &EvalArgs, sim_hz: f64) -> anyhow::Result<(Subject, String)> {
+    let rate = |hz: f64, what: &dyn std::fmt::Display| {
+        anyhow::ensure!(
+            (hz - sim_hz).abs() < 1e-9,
+            "{what} works at action_hz = {hz}, but these tasks run at {sim_hz} Hz (each chunk step is one \
+             frame): train it with `action_hz = {sim_hz}`, the rate `sim collect` records them at"
+        );
+        Ok(())
+    };
+    if let Some(url) = &a.server {
+        anyhow::ensure!(
+            a.noise_scale.is_none() && a.inpaint == EvalInpaint::None,
+            "--noise-scale and --inpaint apply to a checkpoint, not to --server"
+        );
+        let policy = RemotePolicy::connect(url)?;
+        if let Some(hz) = policy.action_hz() {
+            rate(hz, url)?;
+        }
+        return Ok((Subject::Server(Box::new(policy)), url.clone()));
+    }
+    let dir = a
         .checkpoint
+        .as_deref()
+        .context("--checkpoint or --server is required")?;
+    if dir.as_os_str() == "expert" {
+        return Ok((Subject::Expert, "expert".into()));
+    }
+    let name = dir
         .file_name()
         .map_or("policy".into(), |n| n.to_string_lossy().into_owned());
-    let mut policy = CheckpointPolicy::load(&a.checkpoint, &name)?;
+    let mut policy = CheckpointPolicy::load(dir, &name)?;
     if let Some(s) = a.noise_scale {
         policy = policy.with_noise_scale(s);
     }
-    Ok((policy, name))
+    rate(policy.config().action_hz, &dir.display())?;
+    Ok((Subject::Checkpoint(Box::new(policy)), name))
 }
 
 fn protocol(p: EvalProtocol) -> Protocol {
@@ -249,7 +287,7 @@ fn write_report(a: &EvalArgs, name: &str, report: &EvalReport) -> anyhow::Result
     Ok(ExitCode::SUCCESS)
 }
 
-/// `bridgevla eval` on the ALOHA tasks: the scripted experts or a checkpoint trained at the scenes' 50 Hz.
+/// `bridgevla eval` on the ALOHA tasks: the scripted experts, or a checkpoint or server at the scenes' 50 Hz.
 fn eval_aloha(a: &EvalArgs, tasks: Vec<AlohaTask>) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(
         a.inpaint == EvalInpaint::None,
@@ -271,19 +309,10 @@ fn eval_aloha(a: &EvalArgs, tasks: Vec<AlohaTask>) -> anyhow::Result<ExitCode> {
         seed: a.seed,
         assets: AssetDir::locate(),
     };
-    let (mut policy, name): (Box<dyn AlohaPolicy>, String) = if a.checkpoint.as_os_str() == "expert" {
-        (Box::new(AlohaExpert::new(16)), "expert".into())
-    } else {
-        let (policy, name) = checkpoint_policy(a)?;
-        // Each chunk step is executed as one frame of the scenes.
-        let hz = policy.config().action_hz;
-        anyhow::ensure!(
-            (hz - FRAME_HZ).abs() < 1e-9,
-            "{} was trained at action_hz = {hz}, but the ALOHA scenes run at {FRAME_HZ} Hz: train it with \
-             `action_hz = {FRAME_HZ}` (the rate `sim collect` records them at)",
-            a.checkpoint.display()
-        );
-        (Box::new(policy), name)
+    let (mut policy, name): (Box<dyn AlohaPolicy>, String) = match subject(a, FRAME_HZ)? {
+        (Subject::Expert, name) => (Box::new(AlohaExpert::new(16)), name),
+        (Subject::Checkpoint(policy), name) => (policy, name),
+        (Subject::Server(policy), name) => (policy, name),
     };
     let report = with_trial_bar("eval", |progress| {
         bridgevla_sim::aloha::eval::evaluate(&cfg, policy.as_mut(), progress)
