@@ -81,21 +81,7 @@ fn client_replays_an_episode_against_bridgevla_serve() {
     let (ckpt, data) = (tmp.path().join("ckpt"), tmp.path().join("data"));
     init_tiny(&ckpt);
     write_dataset(&data);
-    let port = free_port();
-    let _server = Server(
-        bridgevla()
-            .args(["serve", "--checkpoint", ckpt.to_str().unwrap()])
-            .args(["--host", "127.0.0.1", "--port", &port.to_string()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while !healthy(port) {
-        assert!(Instant::now() < deadline, "the server never became healthy");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let (_server, port) = serve(&ckpt, Stdio::null());
 
     let url = format!("ws://127.0.0.1:{port}");
     let out = bridgevla()
@@ -148,21 +134,7 @@ fn eval_drives_a_policy_server_in_closed_loop() {
     let tmp = tempfile::tempdir().unwrap();
     let ckpt = tmp.path().join("ckpt");
     init_tiny(&ckpt);
-    let port = free_port();
-    let _server = Server(
-        bridgevla()
-            .args(["serve", "--checkpoint", ckpt.to_str().unwrap()])
-            .args(["--host", "127.0.0.1", "--port", &port.to_string()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while !healthy(port) {
-        assert!(Instant::now() < deadline, "the server never became healthy");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let (_server, port) = serve(&ckpt, Stdio::null());
     let url = format!("ws://127.0.0.1:{port}");
     let eval = |tasks: &str| {
         bridgevla()
@@ -204,6 +176,29 @@ fn eval_drives_a_policy_server_in_closed_loop() {
     assert!(!out.status.success());
 }
 
+/// `bridgevla serve --checkpoint ckpt` on a free local port (its stderr to `stderr`), once it answers
+/// `/healthz`; the server stops when the handle drops.
+fn serve(ckpt: &Path, stderr: Stdio) -> (Server, u16) {
+    let port = free_port();
+    let server = Server(
+        bridgevla()
+            .arg("serve")
+            .arg("--checkpoint")
+            .arg(ckpt)
+            .args(["--host", "127.0.0.1", "--port", &port.to_string()])
+            .stdout(Stdio::null())
+            .stderr(stderr)
+            .spawn()
+            .unwrap(),
+    );
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while !healthy(port) {
+        assert!(Instant::now() < deadline, "the server never became healthy");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    (server, port)
+}
+
 /// A fresh random `tiny` checkpoint from `bridgevla init`.
 fn init_tiny(dir: &Path) {
     let out = bridgevla()
@@ -231,21 +226,7 @@ fn sigterm_answers_the_requests_in_flight_then_exits_0() {
     let tmp = tempfile::tempdir().unwrap();
     let ckpt = tmp.path().join("ckpt");
     init_tiny(&ckpt);
-    let port = free_port();
-    let mut server = Server(
-        bridgevla()
-            .args(["serve", "--checkpoint", ckpt.to_str().unwrap()])
-            .args(["--host", "127.0.0.1", "--port", &port.to_string()])
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap(),
-    );
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while !healthy(port) {
-        assert!(Instant::now() < deadline, "the server never became healthy");
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let (mut server, port) = serve(&ckpt, Stdio::piped());
     let request = |i: u8| {
         let obs = Observation {
             head: ImageU8 {

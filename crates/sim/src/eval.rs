@@ -23,7 +23,6 @@ use bridgevla_actions::{Pose, TemporalEnsemble, execute_eef6d};
 use serde::Serialize;
 
 use crate::error::{Result, SimError};
-use crate::geom::mujoco_to_opencv;
 use crate::interval::wilson_ci95;
 use crate::media::{montage, write_png};
 use crate::physics::Sim;
@@ -257,16 +256,14 @@ pub(crate) fn query(
         Some(r) if policy.needs_images() => r.render_all(sim)?,
         _ => [Rgb::black(0, 0), Rgb::black(0, 0), Rgb::black(0, 0)],
     };
-    let eef = sim.eef_poses().map(Pose::from_isometry);
-    let g = sim.grip();
-    let obs = Observation {
-        images: &images,
-        instruction: &setup.instruction,
-        eef,
-        gripper: [g[0] as u8 as f64, g[1] as u8 as f64],
-        head: Pose::from_isometry(mujoco_to_opencv(&sim.head())),
-        frame: sim.frame_index(),
-    };
+    let obs = Observation::of_state(
+        &images,
+        &setup.instruction,
+        sim.eef_poses(),
+        sim.grip(),
+        &sim.head(),
+        sim.frame_index(),
+    );
     let chunk = policy.act(&obs)?;
     Query::new(&obs, chunk)
 }

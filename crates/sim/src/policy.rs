@@ -15,7 +15,10 @@
 
 use bridgevla_actions::Pose;
 
+use nalgebra::Isometry3;
+
 use crate::error::{Result, SimError};
+use crate::geom::mujoco_to_opencv;
 use crate::physics::Sim;
 use crate::render::Rgb;
 use crate::tasks::{Plan, Setup};
@@ -33,6 +36,28 @@ pub struct Observation<'a> {
     pub head: Pose,
     /// Frames executed so far in this episode.
     pub frame: usize,
+}
+
+impl<'a> Observation<'a> {
+    /// What a policy sees of a simulator's state: the reached world poses and gripper states (closed →
+    /// 1), and the head camera from its MuJoCo pose, turned to OpenCV axes (SPEC §1).
+    pub fn of_state(
+        images: &'a [Rgb; 3],
+        instruction: &'a str,
+        eef: [Isometry3<f64>; 2],
+        grip: [bool; 2],
+        head_mujoco: &Isometry3<f64>,
+        frame: usize,
+    ) -> Self {
+        Observation {
+            images,
+            instruction,
+            eef: eef.map(Pose::from_isometry),
+            gripper: grip.map(|g| g as u8 as f64),
+            head: Pose::from_isometry(mujoco_to_opencv(head_mujoco)),
+            frame,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -117,23 +142,29 @@ impl Policy for ExpertPolicy {
     }
 
     fn act(&mut self, obs: &Observation<'_>) -> Result<ActionChunk> {
-        let mut eef6d = Vec::with_capacity(self.horizon * 12);
-        let mut gripper = Vec::with_capacity(self.horizon * 2);
-        let n = self.plan.len();
-        for i in 0..self.horizon {
-            // Past the plan's end, hold its last command (or the current pose if there is no plan).
-            let (pose, grip) = match self.plan.frames.get((obs.frame + i).min(n.saturating_sub(1))) {
-                Some(f) if n > 0 => (
-                    [Pose::from_isometry(f.pose[0]), Pose::from_isometry(f.pose[1])],
-                    [f.grip[0] as u8 as f64, f.grip[1] as u8 as f64],
-                ),
-                _ => (obs.eef, obs.gripper),
-            };
-            for (now, next) in obs.eef.iter().zip(&pose) {
-                eef6d.extend_from_slice(&now.relative(next).to_xyz_euler());
-            }
-            gripper.extend_from_slice(&grip);
-        }
-        Ok(ActionChunk { eef6d, gripper })
+        Ok(plan_chunk(&self.plan, self.horizon, obs))
     }
+}
+
+/// The next `horizon` steps of `plan` from `obs.frame` on, relative to the *observed* poses (what a scripted
+/// expert answers, here and on the ALOHA scenes). Past the plan's end it holds the plan's last command, or
+/// the current pose if there is no plan.
+pub fn plan_chunk(plan: &Plan, horizon: usize, obs: &Observation<'_>) -> ActionChunk {
+    let mut eef6d = Vec::with_capacity(horizon * 12);
+    let mut gripper = Vec::with_capacity(horizon * 2);
+    let n = plan.len();
+    for i in 0..horizon {
+        let (pose, grip) = match plan.frames.get((obs.frame + i).min(n.saturating_sub(1))) {
+            Some(f) => (
+                [Pose::from_isometry(f.pose[0]), Pose::from_isometry(f.pose[1])],
+                [f.grip[0] as u8 as f64, f.grip[1] as u8 as f64],
+            ),
+            None => (obs.eef, obs.gripper),
+        };
+        for (now, next) in obs.eef.iter().zip(&pose) {
+            eef6d.extend_from_slice(&now.relative(next).to_xyz_euler());
+        }
+        gripper.extend_from_slice(&grip);
+    }
+    ActionChunk { eef6d, gripper }
 }

@@ -17,7 +17,6 @@
 //! assert_eq!((cfg.execute_steps, cfg.max_frames, cfg.image_size), (10, 400, None));
 //! ```
 
-use bridgevla_actions::Pose;
 use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
 
 use super::assets::AssetDir;
@@ -25,8 +24,7 @@ use super::render::AlohaRenderer;
 use super::task::{AlohaSetup, EPISODE_FRAMES, EpisodeOutcome, MAX_STAGE};
 use crate::error::{Result, SimError};
 use crate::eval::{Execution, Query};
-use crate::geom::mujoco_to_opencv;
-use crate::policy::{ActionChunk, Observation};
+use crate::policy::{ActionChunk, Observation, plan_chunk};
 use crate::render::Rgb;
 use crate::tasks::Plan;
 
@@ -75,24 +73,7 @@ impl ExpertChunks {
     }
 
     pub fn act(&self, obs: &Observation<'_>) -> Result<ActionChunk> {
-        let n = self.plan.len();
-        let mut eef6d = Vec::with_capacity(self.horizon * 12);
-        let mut gripper = Vec::with_capacity(self.horizon * 2);
-        for i in 0..self.horizon {
-            // Past the plan's end, hold its last command (or the current pose if there is no plan).
-            let (pose, grip) = match self.plan.frames.get((obs.frame + i).min(n.saturating_sub(1))) {
-                Some(f) => (
-                    [Pose::from_isometry(f.pose[0]), Pose::from_isometry(f.pose[1])],
-                    [f.grip[0] as u8 as f64, f.grip[1] as u8 as f64],
-                ),
-                None => (obs.eef, obs.gripper),
-            };
-            for (now, next) in obs.eef.iter().zip(&pose) {
-                eef6d.extend_from_slice(&now.relative(next).to_xyz_euler());
-            }
-            gripper.extend_from_slice(&grip);
-        }
-        Ok(ActionChunk { eef6d, gripper })
+        Ok(plan_chunk(&self.plan, self.horizon, obs))
     }
 }
 
@@ -140,16 +121,14 @@ pub fn rollout(
             Some(r) => r.render_all(&mut sim)?,
             None => [Rgb::black(0, 0), Rgb::black(0, 0), Rgb::black(0, 0)],
         };
-        let eef = sim.eef_poses().map(Pose::from_isometry);
-        let g = sim.grip();
-        let obs = Observation {
-            images: &images,
-            instruction: &setup.instruction,
-            eef,
-            gripper: [g[0] as u8 as f64, g[1] as u8 as f64],
-            head: Pose::from_isometry(mujoco_to_opencv(&camera_pose(&sim, top))),
-            frame: sim.frame_index(),
-        };
+        let obs = Observation::of_state(
+            &images,
+            &setup.instruction,
+            sim.eef_poses(),
+            sim.grip(),
+            &camera_pose(&sim, top),
+            sim.frame_index(),
+        );
         let q = Query::new(&obs, act(&obs)?)?;
         for (t, g) in execution.frames(&q) {
             sim.frame([*t[0].isometry(), *t[1].isometry()], [g[0] > 0.5, g[1] > 0.5]);
