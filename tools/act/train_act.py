@@ -46,6 +46,7 @@ def main() -> int:
     ap.add_argument("--steps", type=int, default=100_000, help="lerobot-train's steps (the budget usually ends it)")
     ap.add_argument("--save-every", type=int, default=500)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--set", action="append", default=[], help="further lerobot-train flags, e.g. --set=--policy.optimizer_lr=1e-4")
     args = ap.parse_args()
@@ -61,7 +62,7 @@ def main() -> int:
         "--dataset.repo_id=bridgevla/act_export",
         f"--dataset.root={args.dataset}",
         "--policy.type=act",
-        "--policy.device=cpu",
+        f"--policy.device={args.device}",
         "--policy.push_to_hub=false",
         "--policy.pretrained_backbone_weights=null",
         f"--output_dir={args.out}",
