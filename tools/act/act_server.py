@@ -23,13 +23,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import websockets.asyncio.server as ws_server
 from scipy.spatial.transform import Rotation
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "serve"))
 from export_act_dataset import rotation_from_6d, state_vector  # noqa: E402
-from openpi_style_server import healthz, make_handler  # noqa: E402
+from openpi_style_server import serve  # noqa: E402
 
 
 def pose_matrix(pose_xyzw: np.ndarray) -> np.ndarray:
@@ -105,14 +104,8 @@ async def main() -> None:
     ap.add_argument("--fps", type=float, default=50.0, help="the rate of ACT's chunk steps (the dataset's fps)")
     ap.add_argument("--device", default="cpu")
     args = ap.parse_args()
-    torch.set_num_threads(max(1, torch.get_num_threads()))
     policy = ActPolicy(args.checkpoint, args.device)
-    metadata = {"model": "lerobot-act", "horizon": policy.horizon, "action_hz": args.fps}
-    async with ws_server.serve(
-        make_handler(policy, metadata), args.host, args.port, compression=None, max_size=None, process_request=healthz
-    ) as server:
-        print(f"listening {server.sockets[0].getsockname()[1]}", flush=True)
-        await server.serve_forever()
+    await serve(policy, {"model": "lerobot-act", "horizon": policy.horizon, "action_hz": args.fps}, args.host, args.port)
 
 
 if __name__ == "__main__":

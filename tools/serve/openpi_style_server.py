@@ -85,6 +85,20 @@ def healthz(conn, request):
     return None
 
 
+async def serve(policy, metadata: dict, host: str, port: int) -> None:
+    """Serves `policy.infer` until cancelled; prints `listening PORT` once bound."""
+    async with ws_server.serve(
+        make_handler(policy, metadata),
+        host,
+        port,
+        compression=None,
+        max_size=None,
+        process_request=healthz,
+    ) as server:
+        print(f"listening {server.sockets[0].getsockname()[1]}", flush=True)
+        await server.serve_forever()
+
+
 async def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--host", default="127.0.0.1")
@@ -93,18 +107,7 @@ async def main() -> None:
     ap.add_argument("--horizon", type=int, default=4)
     args = ap.parse_args()
     policy = CheapPolicy(args.infer_ms, args.horizon)
-    metadata = {"model": "openpi-style-cheap", "horizon": args.horizon}
-    async with ws_server.serve(
-        make_handler(policy, metadata),
-        args.host,
-        args.port,
-        compression=None,
-        max_size=None,
-        process_request=healthz,
-    ) as server:
-        port = server.sockets[0].getsockname()[1]
-        print(f"listening {port}", flush=True)
-        await server.serve_forever()
+    await serve(policy, {"model": "openpi-style-cheap", "horizon": args.horizon}, args.host, args.port)
 
 
 if __name__ == "__main__":
