@@ -1,5 +1,5 @@
-//! A policy checkpoint driving the simulated benchmark and the ALOHA scenes: the sim's [`Policy`] and
-//! [`AlohaPolicy`] traits on top of the model's
+//! A policy checkpoint driving the simulated benchmark and the ALOHA scenes: the sim's [`LearnedPolicy`]
+//! on top of the model's
 //! batched prediction, with every view letterboxed by the data layer's function (as in training and
 //! serving) and the checkpoint's statistics undoing the normalization. Three views of any size
 //! `(height, width, 3)` in, one chunk `eef6d: (horizon, 12)` + `gripper: (horizon, 2)` out.
@@ -14,16 +14,14 @@ use bridgevla_data::recipe::DataEntry;
 use bridgevla_model::policy::{
     BridgePolicy, ChunkRequest, InpaintMask, PolicyConfig, PredictedChunk, PrevChunk, inference_policy,
 };
-use bridgevla_sim::aloha::eval::AlohaPolicy;
-use bridgevla_sim::aloha::{AlohaSetup, AlohaSim};
-use bridgevla_sim::policy::{ActionChunk, EpisodeContext, Observation, Policy};
+use bridgevla_sim::policy::{ActionChunk, LearnedPolicy, Observation};
 use bridgevla_sim::render::Rgb;
 use bridgevla_sim::{Result as SimResult, SimError};
 use bridgevla_train::open_loop::{OpenLoopConfig, open_loop_error};
 
 use crate::error::{PipelineError, Result};
 
-/// A checkpoint as the simulator's [`Policy`]; each trial reseeds its flow-matching noise from the
+/// A checkpoint as the simulator's [`LearnedPolicy`]; each trial reseeds its flow-matching noise from the
 /// trial's seed.
 pub struct CheckpointPolicy {
     name: String,
@@ -104,41 +102,9 @@ impl CheckpointPolicy {
     }
 }
 
-impl Policy for CheckpointPolicy {
+impl LearnedPolicy for CheckpointPolicy {
     fn name(&self) -> String {
         self.name.clone()
-    }
-
-    fn reset(&mut self, ctx: &EpisodeContext<'_>) -> SimResult<()> {
-        self.start(ctx.seed);
-        Ok(())
-    }
-
-    fn act(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
-        self.chunk(obs)
-    }
-}
-
-/// The same checkpoint on the ALOHA scenes: it sees only the instruction and the seed there too.
-impl AlohaPolicy for CheckpointPolicy {
-    fn name(&self) -> String {
-        self.name.clone()
-    }
-
-    fn reset(&mut self, _setup: &AlohaSetup, _sim: &AlohaSim, seed: u64) -> SimResult<()> {
-        self.start(seed);
-        Ok(())
-    }
-
-    fn act(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
-        self.chunk(obs)
-    }
-}
-
-impl CheckpointPolicy {
-    /// The settings the checkpoint was trained with (its horizon, `action_hz`, view size).
-    pub fn config(&self) -> &PolicyConfig {
-        &self.policy.cfg
     }
 
     /// A new episode: the flow-matching noise reseeded from `seed`, no previous chunk.
@@ -154,6 +120,13 @@ impl CheckpointPolicy {
             eef6d: chunk.eef6d,
             gripper: chunk.gripper,
         })
+    }
+}
+
+impl CheckpointPolicy {
+    /// The settings the checkpoint was trained with (its horizon, `action_hz`, view size).
+    pub fn config(&self) -> &PolicyConfig {
+        &self.policy.cfg
     }
 
     /// One chunk for `obs`; with `wrist3d`, also the separate `{wrist3d}` draw (the actions are the same).

@@ -6,9 +6,7 @@
 
 use bridgevla_serve::wire;
 use bridgevla_serve::{ImageU8, Observation as Request, PolicyClient};
-use bridgevla_sim::aloha::eval::AlohaPolicy;
-use bridgevla_sim::aloha::{AlohaSetup, AlohaSim};
-use bridgevla_sim::policy::{ActionChunk, EpisodeContext, Observation, Policy};
+use bridgevla_sim::policy::{ActionChunk, LearnedPolicy, Observation};
 use bridgevla_sim::render::Rgb;
 use bridgevla_sim::{Result as SimResult, SimError};
 
@@ -37,7 +35,7 @@ impl RemotePolicy {
         wire::get(self.client.metadata(), "action_hz").and_then(|v| wire::scalar_f64(v, "action_hz").ok())
     }
 
-    fn chunk(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
+    fn query(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
         let view = |i: &Rgb| ImageU8 {
             height: i.height as usize,
             width: i.width as usize,
@@ -67,30 +65,15 @@ impl RemotePolicy {
     }
 }
 
-impl Policy for RemotePolicy {
+impl LearnedPolicy for RemotePolicy {
     fn name(&self) -> String {
         self.url.clone()
     }
 
-    fn reset(&mut self, _ctx: &EpisodeContext<'_>) -> SimResult<()> {
-        Ok(())
-    }
+    // The server keeps no episode state this side could reset.
+    fn start(&mut self, _seed: u64) {}
 
-    fn act(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
-        self.chunk(obs)
-    }
-}
-
-impl AlohaPolicy for RemotePolicy {
-    fn name(&self) -> String {
-        self.url.clone()
-    }
-
-    fn reset(&mut self, _setup: &AlohaSetup, _sim: &AlohaSim, _seed: u64) -> SimResult<()> {
-        Ok(())
-    }
-
-    fn act(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
-        self.chunk(obs)
+    fn chunk(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
+        self.query(obs)
     }
 }

@@ -77,7 +77,11 @@ impl HumanStyle {
 
     /// The hand pose a human uses where the expert gripper would be at `g`, at frame `t`.
     pub fn hand_pose(&self, side: usize, g: &Isometry3<f64>, t: usize) -> Isometry3<f64> {
-        let s = t as f64 / crate::physics::FRAME_HZ;
+        self.hand_pose_at(side, g, t as f64 / crate::physics::FRAME_HZ)
+    }
+
+    /// [`HumanStyle::hand_pose`] at `s` seconds into the episode (for scenes at other frame rates).
+    pub fn hand_pose_at(&self, side: usize, g: &Isometry3<f64>, s: f64) -> Isometry3<f64> {
         let w = |i: usize| {
             self.wobble_amp
                 * (std::f64::consts::TAU * self.wobble_freq[i] * s + self.wobble_phase[side * 3 + i]).sin()
@@ -90,7 +94,11 @@ impl HumanStyle {
 
     /// The head camera pose at frame `t` (MuJoCo convention), swaying about `base`.
     pub fn head_pose(&self, base: &Isometry3<f64>, t: usize) -> Isometry3<f64> {
-        let s = t as f64 / crate::physics::FRAME_HZ;
+        self.head_pose_at(base, t as f64 / crate::physics::FRAME_HZ)
+    }
+
+    /// [`HumanStyle::head_pose`] at `s` seconds into the episode.
+    pub fn head_pose_at(&self, base: &Isometry3<f64>, s: f64) -> Isometry3<f64> {
         let v = |i: usize| {
             self.head_amp[i] * (std::f64::consts::TAU * self.head_freq[i] * s + self.head_phase[i]).sin()
         };

@@ -109,6 +109,34 @@ pub trait Policy {
     fn act(&mut self, obs: &Observation<'_>) -> Result<ActionChunk>;
 }
 
+/// A policy that sees only what a robot's policy would: the episode's seed and its observations. It drives
+/// both the benchmark's scenes ([`Policy`]) and ALOHA's ([`crate::aloha::eval::AlohaPolicy`]), whose resets
+/// differ only in the privileged state it never reads.
+pub trait LearnedPolicy {
+    /// A name for reports.
+    fn name(&self) -> String;
+
+    /// A new episode: sampling reseeded from `seed`, nothing carried over from the last one.
+    fn start(&mut self, seed: u64);
+
+    fn chunk(&mut self, obs: &Observation<'_>) -> Result<ActionChunk>;
+}
+
+impl<P: LearnedPolicy> Policy for P {
+    fn name(&self) -> String {
+        LearnedPolicy::name(self)
+    }
+
+    fn reset(&mut self, ctx: &EpisodeContext<'_>) -> Result<()> {
+        self.start(ctx.seed);
+        Ok(())
+    }
+
+    fn act(&mut self, obs: &Observation<'_>) -> Result<ActionChunk> {
+        self.chunk(obs)
+    }
+}
+
 /// The scripted expert as a policy: it plans at reset and, at frame t, answers the next k steps of its own
 /// plan as relative poses of the *observed* current poses — so chunked execution, replanning and the
 /// `eef6d` round trip are exercised exactly as for a learned policy.

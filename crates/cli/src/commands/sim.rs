@@ -116,13 +116,19 @@ fn aloha_tasks(names: &[String]) -> anyhow::Result<Option<Vec<AlohaTask>>> {
 }
 
 fn collect_aloha(a: &CollectArgs, tasks: Vec<AlohaTask>) -> anyhow::Result<ExitCode> {
-    anyhow::ensure!(
-        matches!(a.embodiment, Embodiment::Robot),
-        "the ALOHA tasks are robot-only: use --embodiment robot"
-    );
+    let embodiment = match a.embodiment {
+        Embodiment::Robot => SimEmbodiment::Robot,
+        Embodiment::HumanLab => SimEmbodiment::HumanLab,
+        Embodiment::HumanWild => {
+            anyhow::bail!(
+                "the ALOHA tasks have the robot and human_lab embodiments: use --embodiment robot|human_lab"
+            )
+        }
+    };
     anyhow::ensure!(!a.perturb, "--perturb is not available for the ALOHA tasks");
     let r = &a.runs;
     let cfg = AlohaCollectConfig {
+        embodiment,
         tasks,
         episodes: r.episodes,
         seed: r.seed,

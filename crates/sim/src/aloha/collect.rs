@@ -1,13 +1,16 @@
-//! ALOHA expert episodes as LeRobot v3.0 robot datasets (`bridgevla sim collect --tasks aloha_*`),
-//! through the same [`Episode`] and writer as the benchmark's [`crate::collect`].
+//! ALOHA expert episodes as LeRobot v3.0 datasets (`bridgevla sim collect --tasks aloha_*`), of the robot
+//! or of a human doing the same ([`super::human`], `--embodiment human_lab`), through the same [`Episode`]
+//! and writer as the benchmark's [`crate::collect`].
 //!
 //! Per frame t (50 Hz, [`FRAME_HZ`]; frame 0 is the initial state, frame j+1 the state after the expert's
 //! j-th command, so an episode has [`EPISODE_FRAMES`] + 1 frames):
 //! - `head_camera`: the `top` camera's `T_wc` in OpenCV axes (`T_mujoco · diag(1, −1, −1, 1)`, SPEC §1);
+//!   for a human the swaying head camera's;
 //! - `left_wrist` / `right_wrist`: the reached world poses of the `aloha_eef_l` / `aloha_eef_r` sites;
-//! - `gripper` [left, right] ∈ {0, 1} (1 = closed);
+//!   for a human the hands' poses as an estimator reports them;
+//! - `gripper` [left, right] ∈ {0, 1} (1 = closed; a human's hand closure);
 //! - images `H × W × 3` u8 when `image_size > 0`: top (as `observation.images.head`), left wrist, right
-//!   wrist; head intrinsics from the `top` camera's field of view.
+//!   wrist (a human's head view only); head intrinsics from the `top` camera's field of view.
 //!
 //!
 //! The instruction is [`AlohaTask::instruction`], the prompt the evaluation's rollouts give a policy.
@@ -26,18 +29,24 @@ use bridgevla_data::lerobot::writer::DatasetMeta;
 
 use super::AlohaTask;
 use super::assets::AssetDir;
+use super::human::{closure, hand_pose, head_pose};
 use super::render::AlohaRenderer;
 use super::rollout::{camera_pose, top_camera};
 use super::sim::{AlohaSim, FRAME_HZ};
 use super::task::{AlohaSetup, EPISODE_FRAMES, MAX_STAGE};
 use crate::collect::{CollectSummary, Runs, pose_row};
-use crate::error::Result;
+use crate::embodiment::{HumanStyle, WristEstimator};
+use crate::error::{Result, SimError};
 use crate::geom::mujoco_to_opencv;
 use crate::render::{Rgb, intrinsics};
+use crate::rng::SimRng;
+use crate::scene::Embodiment;
 
 /// Settings of an ALOHA `sim collect`.
 #[derive(Debug, Clone)]
 pub struct AlohaCollectConfig {
+    /// Robot, or a human ([`Embodiment::HumanLab`]) performing the same expert motion.
+    pub embodiment: Embodiment,
     pub tasks: Vec<AlohaTask>,
     /// Episodes per task.
     pub episodes: usize,
@@ -70,25 +79,43 @@ fn to_image(r: Rgb) -> RgbImage {
 }
 
 /// Runs ACT's scripted expert of `task` on training seed `seed` (its plan executed frame by frame, as
-/// [`super::run_expert`]) and records it; renders when `renderer` is given.
+/// [`super::run_expert`]) and records it as `embodiment` ([`Embodiment::Robot`] or
+/// [`Embodiment::HumanLab`]); renders when `renderer` is given (built on a sim of the same embodiment).
+///
+/// A human episode is the same run seen as a human's ([`super::human`]): the hands' poses through an
+/// estimator's noise ([`WristEstimator`]) as the wrists, hand closure as the gripper, the swaying head
+/// camera's pose and view, and no wrist views.
 pub fn record_episode(
     task: AlohaTask,
+    embodiment: Embodiment,
     seed: u64,
     dir: &AssetDir,
     mut renderer: Option<&mut AlohaRenderer>,
 ) -> Result<AlohaRecorded> {
+    if embodiment == Embodiment::HumanWild {
+        return Err(SimError::Invalid {
+            op: "aloha collect",
+            message: "the ALOHA scenes have robot and human_lab embodiments, not human_wild".into(),
+        });
+    }
+    let human = embodiment.is_human();
     let setup = AlohaSetup::new(task, seed);
-    let mut sim = setup.sim(dir)?;
+    let mut sim = AlohaSim::with_embodiment(task, dir, &setup.objects, embodiment)?;
     let plan = setup.plan(&sim);
-    let top = top_camera(&sim)?;
+    let head = sim.head_camera()?;
+    // The human head sways about where the `top` camera is.
+    let base_head = camera_pose(&sim, top_camera(&sim)?);
+    let rng = SimRng::new(seed).fork(0x4A1D + task as u64);
+    let style = HumanStyle::sample(&mut rng.fork(1));
+    let mut estimator = WristEstimator::new(rng.fork(2));
     let mut ep = Episode::new(
-        crate::collect::source_kind(crate::scene::Embodiment::Robot),
+        crate::collect::source_kind(embodiment),
         FRAME_HZ,
         setup.instruction.clone(),
     );
     if let Some(r) = renderer.as_deref() {
         let (w, h) = r.size();
-        let fovy = sim.model().cam_fovy()[top];
+        let fovy = sim.model().cam_fovy()[head];
         let k = intrinsics(fovy, w, h);
         ep.head_intrinsics = Some(Intrinsics {
             fx: k[0],
@@ -104,16 +131,27 @@ pub fn record_episode(
     let mut stages = Vec::with_capacity(plan.len());
     let mut record = |sim: &mut AlohaSim, ep: &mut Episode| -> Result<()> {
         let eef = sim.eef_poses();
+        let wrists = if human {
+            let t = sim.frame_index();
+            let hands = [0, 1].map(|s| hand_pose(&style, s, &eef[s], t));
+            let opening = sim.opening();
+            sim.set_human(&head_pose(&style, &base_head, t), &hands, opening.map(closure))?;
+            [estimator.observe(0, &hands[0]), estimator.observe(1, &hands[1])]
+        } else {
+            eef
+        };
         ep.push_frame(
-            pose_row(&mujoco_to_opencv(&camera_pose(sim, top))),
-            pose_row(&eef[0]),
-            pose_row(&eef[1]),
+            pose_row(&mujoco_to_opencv(&camera_pose(sim, head))),
+            pose_row(&wrists[0]),
+            pose_row(&wrists[1]),
         );
         let g = sim.grip();
         gripper.push([g[0] as u8 as f32, g[1] as u8 as f32]);
         if let Some(r) = renderer.as_deref_mut() {
-            for (v, img) in views.iter_mut().zip(r.render_all(sim)?) {
-                v.push(to_image(img));
+            // Humans have no wrist cameras.
+            let n = if human { 1 } else { 3 };
+            for (i, v) in views.iter_mut().enumerate().take(n) {
+                v.push(to_image(r.render(sim, i)?));
             }
         }
         Ok(())
@@ -148,10 +186,7 @@ pub fn collect(
     cfg: &AlohaCollectConfig,
     progress: &mut dyn FnMut(usize, usize, usize),
 ) -> Result<CollectSummary> {
-    let meta = DatasetMeta::new(
-        crate::collect::source_kind(crate::scene::Embodiment::Robot),
-        FRAME_HZ,
-    );
+    let meta = DatasetMeta::new(crate::collect::source_kind(cfg.embodiment), FRAME_HZ);
     let mut renderer = None;
     let runs = Runs {
         tasks: &cfg.tasks,
@@ -162,10 +197,11 @@ pub fn collect(
     runs.collect(&meta, progress, &mut |task, seed| {
         // One renderer for every task: both scenes share the arms and cameras' buffers.
         if renderer.is_none() && cfg.image_size > 0 {
-            let probe = AlohaSetup::new(task, seed).sim(&cfg.assets)?;
+            let setup = AlohaSetup::new(task, seed);
+            let probe = AlohaSim::with_embodiment(task, &cfg.assets, &setup.objects, cfg.embodiment)?;
             renderer = Some(AlohaRenderer::new(&probe, cfg.image_size, cfg.image_size)?);
         }
-        let rec = record_episode(task, seed, &cfg.assets, renderer.as_mut())?;
+        let rec = record_episode(task, cfg.embodiment, seed, &cfg.assets, renderer.as_mut())?;
         Ok(rec.success.then_some(rec.episode))
     })
 }

@@ -6,7 +6,8 @@
 //! [`EvalReport`] (group `aloha`).
 //!
 //! The policy is an [`AlohaPolicy`], not a [`crate::policy::Policy`], because `Policy::reset` hands over
-//! the benchmark's `Setup` and `Sim`; [`AlohaPolicy::reset`] hands over ALOHA's instead.
+//! the benchmark's `Setup` and `Sim`; [`AlohaPolicy::reset`] hands over ALOHA's instead. A learned policy
+//! reads neither: every [`LearnedPolicy`] is both.
 //!
 //! ```
 //! use bridgevla_sim::aloha::eval::{AlohaExpert, AlohaPolicy};
@@ -21,7 +22,7 @@ use super::sim::AlohaSim;
 use super::task::{AlohaSetup, MAX_STAGE};
 use crate::error::{Result, SimError};
 use crate::eval::{EvalReport, Protocol, TrialResult, summarize};
-use crate::policy::{ActionChunk, Observation};
+use crate::policy::{ActionChunk, LearnedPolicy, Observation};
 use crate::tasks::Plan;
 
 /// A closed-loop policy on the ALOHA scenes.
@@ -39,6 +40,21 @@ pub trait AlohaPolicy {
     fn reset(&mut self, setup: &AlohaSetup, sim: &AlohaSim, seed: u64) -> Result<()>;
 
     fn act(&mut self, obs: &Observation<'_>) -> Result<ActionChunk>;
+}
+
+impl<P: LearnedPolicy> AlohaPolicy for P {
+    fn name(&self) -> String {
+        LearnedPolicy::name(self)
+    }
+
+    fn reset(&mut self, _setup: &AlohaSetup, _sim: &AlohaSim, seed: u64) -> Result<()> {
+        self.start(seed);
+        Ok(())
+    }
+
+    fn act(&mut self, obs: &Observation<'_>) -> Result<ActionChunk> {
+        self.chunk(obs)
+    }
 }
 
 /// ACT's scripted expert as an [`AlohaPolicy`]: it plans at reset and answers chunks of `horizon` steps

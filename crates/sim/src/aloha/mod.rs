@@ -17,6 +17,8 @@
 //! - [`collect`] — the expert's episodes as a 50 fps LeRobot robot dataset (`sim collect`); [`eval`] —
 //!   closed-loop trials on held-out initial states ([`AlohaSetup::heldout`]) into the benchmark's
 //!   [`crate::eval::EvalReport`] (`bridgevla eval`).
+//! - [`human`] — a human embodiment of the same scenes (hands and a swaying head camera drawn, the arms
+//!   hidden but still moving the objects), for `sim collect --embodiment human_lab`.
 //! - [`render::AlohaRenderer`] — the original `top` camera and the two wrist cameras (`left_wrist`,
 //!   `right_wrist`), the views in SPEC order (head, left wrist, right wrist).
 //!
@@ -31,6 +33,7 @@
 pub mod assets;
 pub mod collect;
 pub mod eval;
+pub mod human;
 pub mod render;
 pub mod rollout;
 pub mod sim;

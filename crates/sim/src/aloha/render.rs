@@ -1,4 +1,5 @@
-//! Offscreen rendering of the ALOHA views: the original `top` camera (the ACT paper's observation) and
+//! Offscreen rendering of the ALOHA views: the original `top` camera (the ACT paper's observation; in a
+//! human scene its swaying stand-in, [`AlohaSim::head_camera`]) and
 //! the two wrist cameras of the wheel's arms (`left_wrist`, `right_wrist`), in SPEC order
 //! [head, left wrist, right wrist]. Shapes: every view is `height × width × 3` u8, row-major, top row
 //! first. Rendered without the wheel's shadow map and multisampling, which took about 90 % of each view on
@@ -57,8 +58,8 @@ fn render_err(e: impl std::fmt::Display) -> SimError {
 impl AlohaRenderer {
     pub fn new(sim: &AlohaSim, width: u32, height: u32) -> Result<Self> {
         let model = render_model(sim.model(), width, height);
-        let mut cameras = [0; 3];
-        for (c, name) in cameras.iter_mut().zip(CAMERAS) {
+        let mut cameras = [sim.head_camera()?; 3];
+        for (c, name) in cameras.iter_mut().zip(CAMERAS).skip(1) {
             *c = model
                 .name_to_id(MjtObjBase::mjOBJ_CAMERA, name)
                 .ok_or_else(|| SimError::MissingName {

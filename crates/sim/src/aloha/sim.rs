@@ -43,10 +43,13 @@ use nalgebra::{Isometry3, Vector3};
 
 use super::AlohaTask;
 use super::assets::AssetDir;
+use super::human::HumanBodies;
+use super::render::CAMERAS;
 use super::task::RewardGeoms;
 use crate::error::{Result, SimError};
 use crate::geom::{from_mujoco, quat_wxyz};
 use crate::ik::{Chain, ChainIk, ChainSolution, IkConfig, site_pose};
+use crate::scene::Embodiment;
 
 /// Control rate: the original environments' (DT = 0.02 s).
 pub const FRAME_HZ: f64 = 50.0;
@@ -78,6 +81,10 @@ pub const TCP_OFFSET: [f64; 3] = [0.134706, 0.0, -0.00205];
 /// posture.
 pub const RESTART_POS: f64 = 2e-3;
 pub const RESTART_ROT: f64 = 2e-2;
+
+/// The geom and site group of what is in the model but not drawn (MuJoCo draws groups 0–2 by default):
+/// the end-effector sites, and a human scene's arms.
+pub const HIDDEN_GROUP: i32 = 3;
 
 /// MJCF prefix of arm `side` (0 = left, 1 = right).
 pub fn arm_prefix(side: usize) -> &'static str {
@@ -122,6 +129,8 @@ pub struct AlohaSim {
     targets: [Isometry3<f64>; 2],
     last_ik: [Option<ChainSolution>; 2],
     reward: RewardGeoms,
+    /// A human scene's mocap head and hands (None: the robot's).
+    human: Option<HumanBodies>,
     timestep: f64,
     frame: usize,
 }
@@ -143,8 +152,9 @@ fn id(model: &MjModel, kind: MjtObjBase, name: &str, what: &'static str) -> Resu
     })
 }
 
-/// The task's scene from `dir`, with the end-effector sites added, compiled.
-pub fn load_model(task: AlohaTask, dir: &AssetDir) -> Result<MjModel> {
+/// The task's scene from `dir`, with the end-effector sites added (and for a human the changes of
+/// [`super::human`]), compiled.
+pub fn load_model(task: AlohaTask, dir: &AssetDir, embodiment: Embodiment) -> Result<MjModel> {
     let path = dir.scene(task.scene_file())?;
     let compile = |e: &dyn std::fmt::Display| SimError::Compile {
         message: format!("{}: {e}", path.display()),
@@ -162,6 +172,11 @@ pub fn load_model(task: AlohaTask, dir: &AssetDir) -> Result<MjModel> {
         let site = body.add_site();
         site.set_name(eef_site(side)).map_err(|e| compile(&e))?;
         *site.pos_mut() = TCP_OFFSET;
+        // Ours, not the scene's: not drawn.
+        site.set_group(HIDDEN_GROUP);
+    }
+    if embodiment.is_human() {
+        super::human::humanize(&mut spec)?;
     }
     spec.compile().map_err(|e| compile(&e))
 }
@@ -170,7 +185,18 @@ impl AlohaSim {
     /// Compiles `task`'s scene from `dir` and puts it in the original initial state: both arms at
     /// `START_ARM_POSE`, the objects at `object_poses` (world frame, in the wheel's order).
     pub fn new(task: AlohaTask, dir: &AssetDir, object_poses: &[Isometry3<f64>]) -> Result<Self> {
-        let model = Rc::new(load_model(task, dir)?);
+        Self::with_embodiment(task, dir, object_poses, Embodiment::Robot)
+    }
+
+    /// [`AlohaSim::new`] for `embodiment`: a human scene draws hands and a head camera instead of the
+    /// arms ([`super::human`]), which still move the objects.
+    pub fn with_embodiment(
+        task: AlohaTask,
+        dir: &AssetDir,
+        object_poses: &[Isometry3<f64>],
+        embodiment: Embodiment,
+    ) -> Result<Self> {
+        let model = Rc::new(load_model(task, dir, embodiment)?);
         let m: &MjModel = &model;
         let mut chains = Vec::new();
         let mut fingers = [[(0, 0); 2]; 2];
@@ -228,6 +254,10 @@ impl AlohaSim {
             ..IkConfig::default()
         };
         let reward = RewardGeoms::resolve(task, m)?;
+        let human = match embodiment.is_human() {
+            true => Some(HumanBodies::resolve(m)?),
+            false => None,
+        };
         let data = MjData::new(model);
         let mut sim = Self {
             task,
@@ -246,6 +276,7 @@ impl AlohaSim {
             targets: [Isometry3::identity(); 2],
             last_ik: [None, None],
             reward,
+            human,
             timestep,
             frame: 0,
         };
@@ -255,6 +286,15 @@ impl AlohaSim {
         sim.write_robot(&[[0.0; 6]; 2], [0.0; 2]);
         sim.settle();
         sim.targets = sim.eef;
+        if sim.human.is_some() {
+            // Until told otherwise, the head is where the top camera is and the hands hold the grippers' poses.
+            let top = super::rollout::camera_pose(
+                &sim,
+                id(sim.model(), MjtObjBase::mjOBJ_CAMERA, CAMERAS[0], "camera")?,
+            );
+            let hands = sim.eef.map(|e| super::human::benchmark_frame(&e));
+            sim.set_human(&top, &hands, sim.opening.map(super::human::closure))?;
+        }
         Ok(sim)
     }
 
@@ -272,6 +312,31 @@ impl AlohaSim {
 
     pub(crate) fn data_mut(&mut self) -> &mut MjData<Rc<MjModel>> {
         &mut self.data
+    }
+
+    /// The head view's camera: the `top` camera, or a human scene's swaying `human_head`.
+    pub fn head_camera(&self) -> Result<usize> {
+        match &self.human {
+            Some(h) => Ok(h.head_camera),
+            None => id(self.model(), MjtObjBase::mjOBJ_CAMERA, CAMERAS[0], "camera"),
+        }
+    }
+
+    /// Poses a human scene's head (MuJoCo camera convention) and hands (closed by `closure` ∈ [0, 1]),
+    /// and brings the cameras and bodies up to date for rendering; the physics is untouched.
+    pub fn set_human(
+        &mut self,
+        head: &Isometry3<f64>,
+        hands: &[Isometry3<f64>; 2],
+        closure: [f64; 2],
+    ) -> Result<()> {
+        let bodies = self.human.as_ref().ok_or_else(|| SimError::Invalid {
+            op: "aloha set_human",
+            message: "this ALOHA scene was built for the robot, not a human".into(),
+        })?;
+        bodies.write(&mut self.data, head, hands, closure);
+        self.data.forward();
+        Ok(())
     }
 
     pub fn frame_index(&self) -> usize {
