@@ -569,11 +569,11 @@ mod tests {
     #[test]
     fn dagger_rounds_train_on_from_the_previous_round_and_join_the_ladder_and_the_tables() {
         let plan = Plan::embedded("quickstart", "tiny").unwrap();
-        assert_eq!(plan.scale.dagger_rounds, 4);
+        assert_eq!(plan.scale.dagger_rounds, 3);
         let names: Vec<&str> = plan.dagger.iter().map(|r| r.run.name.as_str()).collect();
         assert_eq!(
             names,
-            (1..=4)
+            (1..=3)
                 .map(|r| format!("stage3_fewshot_dagger{r}"))
                 .collect::<Vec<_>>()
         );

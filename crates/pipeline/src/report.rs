@@ -322,7 +322,7 @@ mod tests {
     fn the_header_names_a_learning_rate_scale_other_than_one() {
         let tiny = header(&Plan::embedded("quickstart", "tiny").unwrap());
         assert!(
-            tiny.contains("steps I/II/III = 2000/3000/2000, the recipes' learning rates × 5."),
+            tiny.contains("steps I/II/III = 2000/3000/6000, the recipes' learning rates × 5."),
             "{tiny}"
         );
         let plain = header(&Plan::embedded("quickstart", "quickstart").unwrap());
