@@ -254,10 +254,10 @@ impl AlohaSim {
             ..IkConfig::default()
         };
         let reward = RewardGeoms::resolve(task, m)?;
-        let human = match embodiment.is_human() {
-            true => Some(HumanBodies::resolve(m)?),
-            false => None,
-        };
+        let human = embodiment
+            .is_human()
+            .then(|| HumanBodies::resolve(m))
+            .transpose()?;
         let data = MjData::new(model);
         let mut sim = Self {
             task,
