@@ -34,8 +34,17 @@ impl RemotePolicy {
     pub fn action_hz(&self) -> Option<f64> {
         wire::get(self.client.metadata(), "action_hz").and_then(|v| wire::scalar_f64(v, "action_hz").ok())
     }
+}
 
-    fn query(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
+impl LearnedPolicy for RemotePolicy {
+    fn name(&self) -> String {
+        self.url.clone()
+    }
+
+    // The server keeps no episode state this side could reset.
+    fn start(&mut self, _seed: u64) {}
+
+    fn chunk(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
         let view = |i: &Rgb| ImageU8 {
             height: i.height as usize,
             width: i.width as usize,
@@ -62,18 +71,5 @@ impl RemotePolicy {
             eef6d: f64s(&reply.eef6d),
             gripper: f64s(&reply.gripper),
         })
-    }
-}
-
-impl LearnedPolicy for RemotePolicy {
-    fn name(&self) -> String {
-        self.url.clone()
-    }
-
-    // The server keeps no episode state this side could reset.
-    fn start(&mut self, _seed: u64) {}
-
-    fn chunk(&mut self, obs: &Observation<'_>) -> SimResult<ActionChunk> {
-        self.query(obs)
     }
 }

@@ -684,35 +684,72 @@ fn object_mjcf(x: &mut String, o: &Object) {
     x.push_str("  </body>\n");
 }
 
+/// A human hand's shape, in the hand frame (palm normal along +y, fingers along +z, the sleeve behind), shared
+/// by the benchmark's scenes and ALOHA's human scenes ([`crate::aloha::human`]).
+pub(crate) mod hand {
+    pub const SKIN: [f32; 4] = [0.87, 0.66, 0.52, 1.0];
+    pub const SLEEVE: [f32; 4] = [0.25, 0.35, 0.6, 1.0];
+    /// Palm ellipsoid semi-axes.
+    pub const PALM: [f64; 3] = [0.042, 0.016, 0.05];
+    pub const SLEEVE_RADIUS: f64 = 0.032;
+    /// The sleeve capsule's ends.
+    pub const SLEEVE_FROMTO: [f64; 6] = [0.0, 0.0, -0.05, 0.0, 0.0, -0.3];
+    /// Finger bases across the palm (x), at height `FINGER_Z`; each a capsule `FINGER_LENGTH` along z.
+    pub const FINGER_X: [f64; 4] = [-0.027, -0.009, 0.009, 0.027];
+    pub const FINGER_Z: f64 = 0.045;
+    pub const FINGER_LENGTH: f64 = 0.05;
+    pub const FINGER_RADIUS: f64 = 0.008;
+    /// The thumb's base for the right hand (the left one's x is mirrored), its tip relative to it as a
+    /// fraction of the base's x for x, and its radius.
+    pub const THUMB: [f64; 3] = [0.045, 0.01, 0.0];
+    pub const THUMB_TIP: [f64; 3] = [0.3, 0.02, 0.04];
+    pub const THUMB_RADIUS: f64 = 0.009;
+
+    /// The thumb's base x of hand `side` (0 = left).
+    pub fn thumb_x(side: usize) -> f64 {
+        if side == 0 { -THUMB[0] } else { THUMB[0] }
+    }
+}
+
 fn hand_mjcf(x: &mut String, side: &str, rest: &Isometry3<f64>) {
-    let skin = "0.87 0.66 0.52 1";
+    use hand::*;
+    let skin = rgba(SKIN);
     // Palm normal along the body's +y; fingers point along +z and curl towards +y when closing.
+    let [f0, f1, f2, f3, f4, f5] = SLEEVE_FROMTO;
     let _ = writeln!(
         x,
         r#"  <body name="eef_{side}" mocap="true" {pose}>
-    <geom class="visual" type="ellipsoid" size="0.042 0.016 0.05" rgba="{skin}"/>
-    <geom class="visual" type="capsule" fromto="0 0 -0.05 0 0 -0.3" size="0.032" rgba="0.25 0.35 0.6 1"/>
+    <geom class="visual" type="ellipsoid" size="{} {} {}" rgba="{skin}"/>
+    <geom class="visual" type="capsule" fromto="{f0} {f1} {f2} {f3} {f4} {f5}" size="{SLEEVE_RADIUS}" rgba="{sleeve}"/>
     <site name="grasp_{side}" pos="0 0 {GRASP_OFFSET}" size="0.006" rgba="0 0 0 0"/>"#,
+        PALM[0],
+        PALM[1],
+        PALM[2],
         pose = mjcf_pose(rest),
+        sleeve = rgba(SLEEVE),
     );
-    for (i, fx) in [-0.027, -0.009, 0.009, 0.027].iter().enumerate() {
+    for (i, fx) in FINGER_X.iter().enumerate() {
         let _ = writeln!(
             x,
-            r#"    <body name="hf_{side}{i}" pos="{fx} 0 0.045">
+            r#"    <body name="hf_{side}{i}" pos="{fx} 0 {FINGER_Z}">
       <joint name="hf_{side}{i}" type="hinge" axis="-1 0 0" range="0 1.6"/>
-      <geom class="visual" type="capsule" fromto="0 0 0 0 0 0.05" size="0.008" rgba="{skin}" mass="0.01"/>
+      <geom class="visual" type="capsule" fromto="0 0 0 0 0 {FINGER_LENGTH}" size="{FINGER_RADIUS}" rgba="{skin}" mass="0.01"/>
     </body>"#
         );
     }
-    let thumb_x = if side == "l" { -0.045 } else { 0.045 };
+    let thumb_x = thumb_x(if side == "l" { 0 } else { 1 });
     let _ = writeln!(
         x,
-        r#"    <body name="hf_{side}4" pos="{thumb_x} 0.01 0.0">
+        r#"    <body name="hf_{side}4" pos="{thumb_x} {} {}">
       <joint name="hf_{side}4" type="hinge" axis="0 0 1" range="0 1.6"/>
-      <geom class="visual" type="capsule" fromto="0 0 0 {tx} 0.02 0.04" size="0.009" rgba="{skin}" mass="0.01"/>
+      <geom class="visual" type="capsule" fromto="0 0 0 {tx} {} {}" size="{THUMB_RADIUS}" rgba="{skin}" mass="0.01"/>
     </body>
   </body>"#,
-        tx = thumb_x * 0.3
+        THUMB[1],
+        THUMB[2],
+        THUMB_TIP[1],
+        THUMB_TIP[2],
+        tx = thumb_x * THUMB_TIP[0]
     );
 }
 

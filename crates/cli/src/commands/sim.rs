@@ -115,20 +115,20 @@ fn aloha_tasks(names: &[String]) -> anyhow::Result<Option<Vec<AlohaTask>>> {
     Ok(Some(tasks))
 }
 
-fn collect_aloha(a: &CollectArgs, tasks: Vec<AlohaTask>) -> anyhow::Result<ExitCode> {
-    let embodiment = match a.embodiment {
+fn sim_embodiment(e: Embodiment) -> SimEmbodiment {
+    match e {
         Embodiment::Robot => SimEmbodiment::Robot,
         Embodiment::HumanLab => SimEmbodiment::HumanLab,
-        Embodiment::HumanWild => {
-            anyhow::bail!(
-                "the ALOHA tasks have the robot and human_lab embodiments: use --embodiment robot|human_lab"
-            )
-        }
-    };
+        Embodiment::HumanWild => SimEmbodiment::HumanWild,
+    }
+}
+
+fn collect_aloha(a: &CollectArgs, tasks: Vec<AlohaTask>) -> anyhow::Result<ExitCode> {
     anyhow::ensure!(!a.perturb, "--perturb is not available for the ALOHA tasks");
     let r = &a.runs;
+    // `human_wild` is refused by the ALOHA collection itself, naming the embodiments it has.
     let cfg = AlohaCollectConfig {
-        embodiment,
+        embodiment: sim_embodiment(a.embodiment),
         tasks,
         episodes: r.episodes,
         seed: r.seed,
@@ -150,13 +150,8 @@ fn collect_cmd(a: CollectArgs) -> anyhow::Result<ExitCode> {
     }
     let r = &a.runs;
     let tasks = TaskKind::parse_list(&r.tasks.join(",")).context("--tasks")?;
-    let embodiment = match a.embodiment {
-        Embodiment::Robot => SimEmbodiment::Robot,
-        Embodiment::HumanLab => SimEmbodiment::HumanLab,
-        Embodiment::HumanWild => SimEmbodiment::HumanWild,
-    };
     let cfg = CollectConfig {
-        embodiment,
+        embodiment: sim_embodiment(a.embodiment),
         tasks,
         episodes: r.episodes,
         seed: r.seed,

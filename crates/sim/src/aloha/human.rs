@@ -33,16 +33,12 @@ use super::sim::{FINGER_CLOSED, FINGER_OPEN, FRAME_HZ, HIDDEN_GROUP};
 use crate::embodiment::HumanStyle;
 use crate::error::{Result, SimError};
 use crate::geom::quat_wxyz;
+use crate::scene::hand::{self as shape, FINGER_X, FINGER_Z, SKIN, SLEEVE};
 use crate::scene::{GRASP_OFFSET, HAND_CURL};
 
 /// The head camera of a human scene (the `top` camera stays, fixed, for reference).
 pub const HEAD_CAMERA: &str = "human_head";
 const HEAD_BODY: &str = "human_head";
-const SKIN: [f32; 4] = [0.87, 0.66, 0.52, 1.0];
-const SLEEVE: [f32; 4] = [0.25, 0.35, 0.6, 1.0];
-/// Finger bases across the palm (x, in the hand frame), then the thumb's.
-const FINGER_X: [f64; 4] = [-0.027, -0.009, 0.009, 0.027];
-const THUMB_X: f64 = 0.045;
 
 fn hand_body(side: usize) -> String {
     format!("human_hand_{}", ["l", "r"][side])
@@ -69,15 +65,15 @@ pub fn closure(opening: f64) -> f64 {
 pub fn finger_poses(side: usize, hand: &Isometry3<f64>, closure: f64) -> [Isometry3<f64>; 5] {
     let curl = closure * HAND_CURL;
     let finger = |x: f64| {
-        hand * Translation3::new(x, 0.0, 0.045) * UnitQuaternion::from_axis_angle(&-Vector3::x_axis(), curl)
+        hand * Translation3::new(x, 0.0, FINGER_Z)
+            * UnitQuaternion::from_axis_angle(&-Vector3::x_axis(), curl)
     };
-    let thumb_x = if side == 0 { -THUMB_X } else { THUMB_X };
     [
         finger(FINGER_X[0]),
         finger(FINGER_X[1]),
         finger(FINGER_X[2]),
         finger(FINGER_X[3]),
-        hand * Translation3::new(thumb_x, 0.01, 0.0)
+        hand * Translation3::new(shape::thumb_x(side), shape::THUMB[1], shape::THUMB[2])
             * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), curl),
     ]
 }
@@ -121,29 +117,30 @@ pub(crate) fn humanize(spec: &mut MjSpec) -> Result<()> {
         let hand = world.add_body();
         hand.set_name(&hand_body(side)).map_err(edit_err)?;
         hand.set_mocap(true);
-        // Palm normal along y, fingers along +z, the forearm behind (as the benchmark's hands).
-        visual(
-            hand.add_geom(),
-            MjtGeomBase::mjGEOM_ELLIPSOID,
-            [0.042, 0.016, 0.05],
-            SKIN,
-        );
+        // The benchmark's hand shape, its fingers separate mocap bodies (joints would change the wheel's
+        // keyframe's qpos size).
+        visual(hand.add_geom(), MjtGeomBase::mjGEOM_ELLIPSOID, shape::PALM, SKIN);
         let arm = hand.add_geom();
-        visual(arm, MjtGeomBase::mjGEOM_CAPSULE, [0.032, 0.0, 0.0], SLEEVE);
-        *arm.fromto_mut() = [0.0, 0.0, -0.05, 0.0, 0.0, -0.3];
+        visual(
+            arm,
+            MjtGeomBase::mjGEOM_CAPSULE,
+            [shape::SLEEVE_RADIUS, 0.0, 0.0],
+            SLEEVE,
+        );
+        *arm.fromto_mut() = shape::SLEEVE_FROMTO;
         for i in 0..5 {
             let f = world.add_body();
             f.set_name(&finger_body(side, i)).map_err(edit_err)?;
             f.set_mocap(true);
             let g = f.add_geom();
-            if i < 4 {
-                visual(g, MjtGeomBase::mjGEOM_CAPSULE, [0.008, 0.0, 0.0], SKIN);
-                *g.fromto_mut() = [0.0, 0.0, 0.0, 0.0, 0.0, 0.05];
+            let (radius, tip) = if i < 4 {
+                (shape::FINGER_RADIUS, [0.0, 0.0, shape::FINGER_LENGTH])
             } else {
-                let tx = if side == 0 { -THUMB_X } else { THUMB_X } * 0.3;
-                visual(g, MjtGeomBase::mjGEOM_CAPSULE, [0.009, 0.0, 0.0], SKIN);
-                *g.fromto_mut() = [0.0, 0.0, 0.0, tx, 0.02, 0.04];
-            }
+                let t = shape::THUMB_TIP;
+                (shape::THUMB_RADIUS, [shape::thumb_x(side) * t[0], t[1], t[2]])
+            };
+            visual(g, MjtGeomBase::mjGEOM_CAPSULE, [radius, 0.0, 0.0], SKIN);
+            *g.fromto_mut() = [0.0, 0.0, 0.0, tip[0], tip[1], tip[2]];
         }
     }
     Ok(())
