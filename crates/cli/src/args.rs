@@ -73,7 +73,8 @@ pub struct QuickstartArgs {
 pub enum QuickstartScale {
     /// `sim-s`, within 30 minutes on 2 CPU cores.
     Quickstart,
-    /// `tiny` with more steps and three rounds of on-policy corrections of Stage III (about 95 minutes on one core).
+    /// `tiny` with more steps and three rounds of on-policy corrections of Stage III (about 95 minutes
+    /// on one core).
     Tiny,
 }
 

@@ -33,7 +33,7 @@ use super::sim::{FINGER_CLOSED, FINGER_OPEN, FRAME_HZ, HIDDEN_GROUP};
 use crate::embodiment::HumanStyle;
 use crate::error::{Result, SimError};
 use crate::geom::quat_wxyz;
-use crate::scene::hand::{self as shape, FINGER_X, FINGER_Z, SKIN, SLEEVE};
+use crate::scene::hand as shape;
 use crate::scene::{GRASP_OFFSET, HAND_CURL};
 
 /// The head camera of a human scene (the `top` camera stays, fixed, for reference).
@@ -65,14 +65,14 @@ pub fn closure(opening: f64) -> f64 {
 pub fn finger_poses(side: usize, hand: &Isometry3<f64>, closure: f64) -> [Isometry3<f64>; 5] {
     let curl = closure * HAND_CURL;
     let finger = |x: f64| {
-        hand * Translation3::new(x, 0.0, FINGER_Z)
+        hand * Translation3::new(x, 0.0, shape::FINGER_Z)
             * UnitQuaternion::from_axis_angle(&-Vector3::x_axis(), curl)
     };
     [
-        finger(FINGER_X[0]),
-        finger(FINGER_X[1]),
-        finger(FINGER_X[2]),
-        finger(FINGER_X[3]),
+        finger(shape::FINGER_X[0]),
+        finger(shape::FINGER_X[1]),
+        finger(shape::FINGER_X[2]),
+        finger(shape::FINGER_X[3]),
         hand * Translation3::new(shape::thumb_x(side), shape::THUMB[1], shape::THUMB[2])
             * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), curl),
     ]
@@ -119,13 +119,18 @@ pub(crate) fn humanize(spec: &mut MjSpec) -> Result<()> {
         hand.set_mocap(true);
         // The benchmark's hand shape, its fingers separate mocap bodies (joints would change the wheel's
         // keyframe's qpos size).
-        visual(hand.add_geom(), MjtGeomBase::mjGEOM_ELLIPSOID, shape::PALM, SKIN);
+        visual(
+            hand.add_geom(),
+            MjtGeomBase::mjGEOM_ELLIPSOID,
+            shape::PALM,
+            shape::SKIN,
+        );
         let arm = hand.add_geom();
         visual(
             arm,
             MjtGeomBase::mjGEOM_CAPSULE,
             [shape::SLEEVE_RADIUS, 0.0, 0.0],
-            SLEEVE,
+            shape::SLEEVE,
         );
         *arm.fromto_mut() = shape::SLEEVE_FROMTO;
         for i in 0..5 {
@@ -139,7 +144,7 @@ pub(crate) fn humanize(spec: &mut MjSpec) -> Result<()> {
                 let t = shape::THUMB_TIP;
                 (shape::THUMB_RADIUS, [shape::thumb_x(side) * t[0], t[1], t[2]])
             };
-            visual(g, MjtGeomBase::mjGEOM_CAPSULE, [radius, 0.0, 0.0], SKIN);
+            visual(g, MjtGeomBase::mjGEOM_CAPSULE, [radius, 0.0, 0.0], shape::SKIN);
             *g.fromto_mut() = [0.0, 0.0, 0.0, tip[0], tip[1], tip[2]];
         }
     }
